@@ -1,0 +1,17 @@
+"""Agents: reference controllers and learners behind one interface (``make_agent``)."""
+
+from lazyrl.agents.base import BaseAgent
+from lazyrl.agents.reference import RandomAgent, ReferenceAgent, make_lqr
+from lazyrl.agents.registry import AgentSpec, agent_spec, list_agents, make_agent, register_agent
+
+__all__ = [
+    "AgentSpec",
+    "BaseAgent",
+    "RandomAgent",
+    "ReferenceAgent",
+    "agent_spec",
+    "list_agents",
+    "make_agent",
+    "make_lqr",
+    "register_agent",
+]

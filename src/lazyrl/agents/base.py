@@ -1,0 +1,254 @@
+"""The common frame of every agent: spaces, seeding, the trial loop and checkpoints.
+
+Subclasses implement three hooks and inherit :meth:`BaseAgent.learn`:
+
+* ``_policy(obs, deterministic)`` — the action for one validated observation;
+* ``_act(obs)`` — the behaviour (exploration) action while learning (default: the
+  stochastic ``_policy``);
+* ``_observe(obs, action, reward, next_obs, terminated, next_action)`` — learn from
+  one real transition; ``next_action`` is the action about to be taken at
+  ``next_obs`` (SARSA, §2), ``None`` when the step was terminal.
+
+and optionally ``_begin_trial(obs)``, ``_end_trial()`` and ``_trial_stats()``.
+"""
+
+from __future__ import annotations
+
+import abc
+import os
+import pickle
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from lazyrl._validation import as_finite_vector
+from lazyrl.types import FloatArray, TrialCallback, TrialStats
+
+_CHECKPOINT_MAGIC = "lazyrl-agent-checkpoint"
+_CHECKPOINT_VERSION = 1
+
+
+def _box(space: Any, what: str) -> gym.spaces.Box:
+    if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+        raise TypeError(
+            f"lazyrl agents need a one-dimensional Box {what} space, got {space!r}"
+        )
+    return space
+
+
+class BaseAgent(abc.ABC):
+    """Spaces, random streams, the ``learn`` loop and ``save``/``load`` for all agents.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        Any env with one-dimensional ``Box`` observation and action spaces; only its
+        spaces (and, for lazyrl envs, ``scale_bounds``) are read here.
+    seed : int or None
+        Seeds the agent's random streams (exploration, planning) and the first
+        ``reset`` of each env it learns on, through one ``numpy.random.SeedSequence``
+        (STYLE.md 11).
+
+    Notes
+    -----
+    ``predict`` returns the action alone: no lazyrl agent has a recurrent state, so
+    there is nothing like Stable-Baselines3's ``(action, state)`` pair.
+    """
+
+    def __init__(self, env: gym.Env, seed: int | None = None) -> None:
+        self.observation_space = _box(env.observation_space, "observation")
+        self.action_space = _box(env.action_space, "action")
+        self.obs_dim = int(self.observation_space.shape[0])
+        self.act_dim = int(self.action_space.shape[0])
+        self.action_low: FloatArray = self.action_space.low.astype(np.float64)
+        self.action_high: FloatArray = self.action_space.high.astype(np.float64)
+        self.seed = seed
+        env_stream, agent_stream, self._spare_stream = np.random.SeedSequence(seed).spawn(3)
+        self._env_seed = int(env_stream.generate_state(1)[0])
+        self.rng = np.random.default_rng(agent_stream)
+        self.history_: list[TrialStats] = []
+        self._seeded_envs: set[int] = set()
+
+    # -- public API -------------------------------------------------------------
+
+    def predict(self, obs: Any, deterministic: bool = True) -> FloatArray:
+        """Return the action for one observation.
+
+        Parameters
+        ----------
+        obs : array_like, shape (obs_dim,)
+        deterministic : bool
+            ``True`` for the greedy policy, ``False`` for the exploration policy.
+
+        Returns
+        -------
+        action : ndarray, shape (act_dim,)
+            The action alone (no recurrent state).
+
+        Raises
+        ------
+        ValueError
+            If ``obs`` has the wrong size or is not finite.
+        """
+        return self._policy(self._check_obs(obs), deterministic)
+
+    def learn(self, env: gym.Env, trials: int = 1, callback: TrialCallback | None = None) -> BaseAgent:
+        """Learn for ``trials`` episodes on ``env``; a second call continues.
+
+        Each trial's record (``trial``, ``return``, ``length``, ``wall_s``, one count per
+        domain event and the agent's statistics) is appended to ``history_`` and passed
+        to ``callback``; a callback returning ``False`` stops learning early.
+
+        Returns
+        -------
+        self
+        """
+        if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or trials < 0:
+            raise ValueError(f"trials must be a non-negative integer, got {trials!r}")
+        self._check_env(env)
+        events: tuple[str, ...] = tuple(getattr(env.unwrapped, "events", ()))
+        for _ in range(int(trials)):
+            record = self._run_trial(env, events)
+            self.history_.append(record)
+            if callback is not None and callback(record) is False:
+                break
+        return self
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write a checkpoint atomically: an existing file is replaced only once the new
+        one is complete, so a failure never loses what was saved before."""
+        path = Path(path)
+        payload = {
+            "magic": _CHECKPOINT_MAGIC,
+            "version": _CHECKPOINT_VERSION,
+            "class": f"{type(self).__module__}.{type(self).__qualname__}",
+            "agent": self,
+        }
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                pickle.dump(payload, fh, protocol=pickle.HIGHEST_PROTOCOL)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> BaseAgent:
+        """Read a checkpoint written by :meth:`save`.
+
+        Only load checkpoints you trust: the format is a pickle.
+
+        Raises
+        ------
+        ValueError
+            If the file is not a lazyrl checkpoint, is truncated or corrupt, or holds an
+            agent of another class than ``cls``.
+        """
+        path = Path(path)
+        try:
+            with path.open("rb") as fh:
+                payload = pickle.load(fh)
+        except FileNotFoundError:
+            raise
+        except Exception as exc:  # truncated or foreign bytes raise many kinds of errors
+            raise ValueError(f"{path} is not a readable lazyrl checkpoint ({exc})") from exc
+        if not isinstance(payload, dict) or payload.get("magic") != _CHECKPOINT_MAGIC:
+            raise ValueError(f"{path} is not a lazyrl checkpoint")
+        if payload.get("version") != _CHECKPOINT_VERSION:
+            raise ValueError(
+                f"{path} has checkpoint version {payload.get('version')!r}; "
+                f"this lazyrl reads version {_CHECKPOINT_VERSION}"
+            )
+        agent = payload.get("agent")
+        if not isinstance(agent, cls):
+            raise ValueError(f"{path} holds a {payload.get('class')}, not a {cls.__name__}")
+        return agent
+
+    # -- hooks ------------------------------------------------------------------
+
+    @abc.abstractmethod
+    def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
+        """The action for one validated observation."""
+
+    def _act(self, obs: FloatArray) -> FloatArray:
+        return self._policy(obs, deterministic=False)
+
+    def _observe(
+        self,
+        obs: FloatArray,
+        action: FloatArray,
+        reward: float,
+        next_obs: FloatArray,
+        terminated: bool,
+        next_action: FloatArray | None,
+    ) -> None:
+        """Learn from one real transition; the default learns nothing."""
+
+    def _begin_trial(self, obs: FloatArray) -> None:
+        """Called after each ``reset``."""
+
+    def _end_trial(self) -> None:
+        """Called after the last step of each trial, before its statistics are read."""
+
+    def _trial_stats(self) -> dict[str, Any]:
+        """Agent statistics of the trial just ended (instances, updates, ...)."""
+        return {}
+
+    # -- internals --------------------------------------------------------------
+
+    def _check_obs(self, obs: Any) -> FloatArray:
+        return as_finite_vector(obs, self.obs_dim, "observation")
+
+    def _check_env(self, env: gym.Env) -> None:
+        if env.observation_space.shape != self.observation_space.shape:
+            raise ValueError(
+                f"env observation shape {env.observation_space.shape} differs from the "
+                f"agent's {self.observation_space.shape}"
+            )
+        if env.action_space.shape != self.action_space.shape:
+            raise ValueError(
+                f"env action shape {env.action_space.shape} differs from the agent's "
+                f"{self.action_space.shape}"
+            )
+
+    def _run_trial(self, env: gym.Env, events: tuple[str, ...]) -> TrialStats:
+        key = id(env.unwrapped)
+        seed = None if key in self._seeded_envs else self._env_seed
+        self._seeded_envs.add(key)
+        start = time.perf_counter()
+        obs_raw, _ = env.reset(seed=seed)
+        obs = self._check_obs(obs_raw)
+        self._begin_trial(obs)
+        action = self._act(obs)
+        total, length = 0.0, 0
+        counts = dict.fromkeys(events, 0)
+        while True:
+            next_raw, reward, terminated, truncated, info = env.step(action)
+            next_obs = self._check_obs(next_raw)
+            total += float(reward)
+            length += 1
+            for name in events:
+                counts[name] += int(bool(info.get(name, False)))
+            next_action = None if terminated else self._act(next_obs)
+            self._observe(obs, action, float(reward), next_obs, bool(terminated), next_action)
+            if terminated or truncated:
+                break
+            assert next_action is not None  # not terminated, so an action was chosen
+            obs, action = next_obs, next_action
+        self._end_trial()
+        record: TrialStats = {
+            "trial": len(self.history_) + 1,
+            "return": total,
+            "length": length,
+            "wall_s": time.perf_counter() - start,
+            **counts,
+        }
+        record.update(self._trial_stats())
+        return record

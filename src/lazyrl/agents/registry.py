@@ -1,0 +1,135 @@
+"""Agents by name: :func:`make_agent` and :func:`list_agents` (SB3-style factory).
+
+Built-in agents are registered as ``"module:callable"`` strings and imported only
+when made, so ``import lazyrl`` stays light.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+
+from lazyrl.types import Agent
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """One registered agent."""
+
+    name: str
+    """The name passed to :func:`make_agent`."""
+    factory: str | Callable[..., Agent]
+    """``"module:callable"`` or a callable ``(env, seed=None, **params) -> Agent``."""
+    summary: str
+    """One line for ``lazyrl list``."""
+    learns: bool = True
+    """``False`` for reference controllers whose ``learn`` does nothing."""
+
+    def load(self) -> Callable[..., Agent]:
+        """Import and return the factory."""
+        if callable(self.factory):
+            return self.factory
+        module, _, attr = self.factory.partition(":")
+        return getattr(importlib.import_module(module), attr)  # type: ignore[no-any-return]
+
+
+_REGISTRY: dict[str, AgentSpec] = {}
+
+
+def register_agent(
+    name: str, factory: str | Callable[..., Agent], summary: str, *, learns: bool = True
+) -> None:
+    """Register an agent factory under ``name`` (replacing any earlier one)."""
+    if not name or not isinstance(name, str):
+        raise ValueError(f"agent name must be a non-empty string, got {name!r}")
+    _REGISTRY[name] = AgentSpec(name, factory, summary, learns)
+
+
+def list_agents() -> list[str]:
+    """Names of every registered agent, sorted."""
+    return sorted(_REGISTRY)
+
+
+def agent_spec(name: str) -> AgentSpec:
+    """The :class:`AgentSpec` of ``name``; ``ValueError`` naming the known agents if none."""
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown agent {name!r}; known agents: {', '.join(list_agents())}"
+        ) from None
+
+
+def make_agent(name: str, env: gym.Env | str, seed: int | None = None, **params: Any) -> Agent:
+    """Build the agent registered as ``name`` for ``env``.
+
+    Parameters
+    ----------
+    name : str
+        A name from :func:`list_agents`.
+    env : gymnasium.Env or str
+        The env (or a registered env id, made with :func:`gymnasium.make`).
+    seed : int or None
+        Seeds the agent's random streams.
+    **params
+        The agent's constructor parameters.
+
+    Raises
+    ------
+    ValueError
+        On an unknown agent or a parameter the agent does not take (the message lists
+        the ones it does).
+    """
+    factory = agent_spec(name).load()
+    if isinstance(env, str):
+        env = gym.make(env)
+    _check_params(name, factory, params)
+    return factory(env, seed=seed, **params)
+
+
+def _check_params(name: str, factory: Callable[..., Any], params: dict[str, Any]) -> None:
+    try:
+        signature = inspect.signature(factory)
+    except (TypeError, ValueError):  # builtins without a signature: let the call decide
+        return
+    accepted = [
+        p.name
+        for p in signature.parameters.values()
+        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in ("env", "seed")
+    ]
+    if any(p.kind is p.VAR_KEYWORD for p in signature.parameters.values()):
+        return
+    unknown = sorted(set(params) - set(accepted))
+    if unknown:
+        raise ValueError(
+            f"agent {name!r} has no parameter(s) {unknown}; it takes: "
+            f"{', '.join(accepted) or '(none)'}"
+        )
+
+
+def _register_builtins() -> None:
+    register_agent(
+        "random", "lazyrl.agents.reference:RandomAgent",
+        "uniform random actions (any Box env)", learns=False,
+    )
+    register_agent(
+        "lqr", "lazyrl.agents.reference:make_lqr",
+        "LQR reference: cart-centering, cart-pole (about upright), lane following "
+        "(plus curvature feed-forward)", learns=False,
+    )
+    register_agent(
+        "idm", "lazyrl.envs.tailgating:IDMController",
+        "Intelligent Driver Model reference for tailgating", learns=False,
+    )
+    register_agent(
+        "time-gap", "lazyrl.envs.tailgating:TimeGapController",
+        "constant-time-gap ACC law reference for tailgating", learns=False,
+    )
+
+
+_register_builtins()

@@ -1,0 +1,40 @@
+"""The paper's four domains (five environments) as Gymnasium environments (§5).
+
+Importing :mod:`lazyrl` registers them under the ``lazyrl/`` namespace; time limits go
+through ``register(max_episode_steps=...)`` (DOMAINS.md §8.1), so a variant with another
+horizon passes ``max_episode_steps`` to :func:`gymnasium.make`.
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+from lazyrl.envs._base import LazyEnv
+
+ENV_IDS: tuple[str, ...] = (
+    "lazyrl/CartCenteringSmall-v0",
+    "lazyrl/CartCentering-v0",
+    "lazyrl/CartPole-v0",
+    "lazyrl/LaneFollowing-v0",
+    "lazyrl/Tailgating-v0",
+)
+"""Every environment lazyrl registers, in the paper's order."""
+
+_SPECS: dict[str, tuple[str, int]] = {
+    "lazyrl/CartCenteringSmall-v0": ("lazyrl.envs.cart_centering:CartCenteringSmallEnv", 50),
+    "lazyrl/CartCentering-v0": ("lazyrl.envs.cart_centering:CartCenteringEnv", 40),
+    "lazyrl/CartPole-v0": ("lazyrl.envs.cart_pole:ContinuousCartPoleEnv", 500),
+    "lazyrl/LaneFollowing-v0": ("lazyrl.envs.lane_following:LaneFollowingEnv", 600),
+    "lazyrl/Tailgating-v0": ("lazyrl.envs.tailgating:TailgatingEnv", 1200),
+}
+
+
+def _register_all() -> None:
+    for env_id, (entry_point, steps) in _SPECS.items():
+        if env_id not in registry:
+            register(id=env_id, entry_point=entry_point, max_episode_steps=steps)
+
+
+_register_all()
+
+__all__ = ["ENV_IDS", "LazyEnv"]

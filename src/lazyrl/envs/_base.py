@@ -1,0 +1,90 @@
+"""The common frame of lazyrl's environments (DOMAINS.md §8.0, §8.8, §8.16).
+
+Every domain env subclasses :class:`LazyEnv`, which fixes the conventions the
+agents, the DPN structures and the runner rely on:
+
+* ``state_names`` / ``action_names`` name the observation and action coordinates
+  (the DPN structures refer to them, DESIGN.md "The DPN model");
+* ``scale_bounds`` is a finite ``(low, high)`` box over the observation used to scale
+  ψ into the unit box (the observation space itself is wider than the world);
+* ``events`` lists the domain events reported as booleans in ``info`` every step
+  (``"out_of_world"``, ``"collision"``, ...) and ``failure_event`` the one that ends
+  the episode;
+* actions are validated (NaN/inf or a wrong shape raise ``ValueError``) and clipped
+  into the action box;
+* ``reset(options={"state": ...})`` sets the start state.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+
+from lazyrl._validation import as_finite_vector, clip_action
+from lazyrl.types import FloatArray
+
+
+class LazyEnv(gym.Env[np.ndarray, np.ndarray]):
+    """Base class of lazyrl's domains; see the module docstring for the contract."""
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    state_names: ClassVar[tuple[str, ...]] = ()
+    """Names of the observation coordinates, in order."""
+    action_names: ClassVar[tuple[str, ...]] = ()
+    """Names of the action coordinates, in order."""
+    events: ClassVar[tuple[str, ...]] = ()
+    """Domain events reported in ``info`` (as booleans) on every step."""
+    failure_event: ClassVar[str] = ""
+    """The event that terminates the episode (counted as a failure by the runner)."""
+
+    action_space: gym.spaces.Box
+    observation_space: gym.spaces.Box
+
+    _scale_bounds: tuple[FloatArray, FloatArray]
+    """Set by each domain's ``__init__``: finite ``(low, high)`` over the observation."""
+
+    @property
+    def scale_bounds(self) -> tuple[FloatArray, FloatArray]:
+        """Finite ``(low, high)`` over the observation used to scale ψ (DESIGN.md).
+
+        The world's bounds, or a typical range for unbounded variables such as
+        velocities; a copy, so callers cannot change the env's own.
+        """
+        low, high = self._scale_bounds
+        return np.array(low, dtype=np.float64), np.array(high, dtype=np.float64)
+
+    # -- helpers for subclasses -------------------------------------------------
+
+    def _clip_action(self, action: Any) -> FloatArray:
+        """Validate and clip an action into the action box (DOMAINS.md §8.16)."""
+        low = self.action_space.low.astype(np.float64)
+        high = self.action_space.high.astype(np.float64)
+        return clip_action(action, low, high)
+
+    def _start_state_option(self, options: dict[str, Any] | None) -> FloatArray | None:
+        """Return ``options["state"]`` as a validated state vector, or ``None``.
+
+        Raises
+        ------
+        ValueError
+            On an unknown option key, a wrong number of values or a non-finite value.
+        """
+        if not options:
+            return None
+        unknown = set(options) - {"state"}
+        if unknown:
+            raise ValueError(
+                f"unknown reset option(s) {sorted(unknown)} for {type(self).__name__}; "
+                "the only option is 'state'"
+            )
+        return as_finite_vector(options["state"], len(self.state_names), "options['state']")
+
+    def _events_info(self, **flags: bool) -> dict[str, bool]:
+        """Build the ``info`` event dict: every declared event present, unknown ones refused."""
+        unknown = set(flags) - set(self.events)
+        if unknown:  # a programming error in a domain module, not user input
+            raise KeyError(f"undeclared event(s) {sorted(unknown)}")
+        return {name: bool(flags.get(name, False)) for name in self.events}
