@@ -99,8 +99,9 @@ class BaseAgent(abc.ABC):
     def learn(self, env: gym.Env, trials: int = 1, callback: TrialCallback | None = None) -> BaseAgent:
         """Learn for ``trials`` episodes on ``env``; a second call continues.
 
-        Each trial's record (``trial``, ``return``, ``length``, ``wall_s``, one count per
-        domain event and the agent's statistics) is appended to ``history_`` and passed
+        Each trial's record (``trial``, ``return``, ``length``, ``wall_s``, ``failure``
+        (1 when the trial ended by termination, which lazyrl envs use only for failures),
+        one count per domain event and the agent's statistics) is appended to ``history_`` and passed
         to ``callback``; a callback returning ``False`` stops learning early.
 
         Returns
@@ -248,6 +249,7 @@ class BaseAgent(abc.ABC):
             "return": total,
             "length": length,
             "wall_s": time.perf_counter() - start,
+            "failure": int(terminated),
             **counts,
         }
         record.update(self._trial_stats())

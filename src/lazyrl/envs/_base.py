@@ -8,8 +8,8 @@ agents, the DPN structures and the runner rely on:
 * ``scale_bounds`` is a finite ``(low, high)`` box over the observation used to scale
   ψ into the unit box (the observation space itself is wider than the world);
 * ``events`` lists the domain events reported as booleans in ``info`` every step
-  (``"out_of_world"``, ``"collision"``, ...) and ``failure_event`` the one that ends
-  the episode;
+  (``"out_of_world"``, ``"collision"``, ...) and ``failure_events`` those that end
+  the episode (``terminated`` is true exactly when one of them is);
 * actions are validated (NaN/inf or a wrong shape raise ``ValueError``) and clipped
   into the action box;
 * ``reset(options={"state": ...})`` sets the start state.
@@ -37,8 +37,9 @@ class LazyEnv(gym.Env[np.ndarray, np.ndarray]):
     """Names of the action coordinates, in order."""
     events: ClassVar[tuple[str, ...]] = ()
     """Domain events reported in ``info`` (as booleans) on every step."""
-    failure_event: ClassVar[str] = ""
-    """The event that terminates the episode (counted as a failure by the runner)."""
+    failure_events: ClassVar[tuple[str, ...]] = ()
+    """The events that end the episode in failure (``terminated=True``); a time-limit
+    truncation is never one (DOMAINS.md §8.0)."""
 
     action_space: gym.spaces.Box
     observation_space: gym.spaces.Box
