@@ -11,7 +11,14 @@ from lazyrl.envs import ENV_IDS
 
 __version__ = "0.1.0"
 
-__all__ = ["ENV_IDS", "__version__", "list_agents", "make_agent", "register_agent", "run_experiment"]
+__all__ = [
+    "ENV_IDS",
+    "__version__",
+    "list_agents",
+    "make_agent",
+    "register_agent",
+    "run_experiment",
+]
 
 
 def __getattr__(name: str) -> object:

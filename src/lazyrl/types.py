@@ -56,8 +56,6 @@ class Agent(Protocol):
         """Return the action for one observation (the action alone: no recurrent state)."""
         ...
 
-    def learn(
-        self, env: Any, trials: int = 1, callback: TrialCallback | None = None
-    ) -> Agent:
+    def learn(self, env: Any, trials: int = 1, callback: TrialCallback | None = None) -> Agent:
         """Learn for ``trials`` episodes on ``env``; a second call continues."""
         ...

@@ -34,9 +34,7 @@ _CHECKPOINT_VERSION = 1
 
 def _box(space: Any, what: str) -> gym.spaces.Box:
     if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
-        raise TypeError(
-            f"lazyrl agents need a one-dimensional Box {what} space, got {space!r}"
-        )
+        raise TypeError(f"lazyrl agents need a one-dimensional Box {what} space, got {space!r}")
     return space
 
 
@@ -96,13 +94,16 @@ class BaseAgent(abc.ABC):
         """
         return self._policy(self._check_obs(obs), deterministic)
 
-    def learn(self, env: gym.Env, trials: int = 1, callback: TrialCallback | None = None) -> BaseAgent:
+    def learn(
+        self, env: gym.Env, trials: int = 1, callback: TrialCallback | None = None
+    ) -> BaseAgent:
         """Learn for ``trials`` episodes on ``env``; a second call continues.
 
         Each trial's record (``trial``, ``return``, ``length``, ``wall_s``, ``failure``
         (1 when the trial ended by termination, which lazyrl envs use only for failures),
-        one count per domain event and the agent's statistics) is appended to ``history_`` and passed
-        to ``callback``; a callback returning ``False`` stops learning early.
+        one count per domain event and the agent's statistics) is appended to
+        ``history_`` and passed to ``callback``; a callback returning ``False`` stops
+        learning early.
 
         Returns
         -------

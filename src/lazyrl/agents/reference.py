@@ -68,8 +68,7 @@ def make_lqr(env: gym.Env, seed: int | None = None, **params: Any) -> Agent:
     target = _LQR_BY_ENV.get(kind)
     if target is None:
         raise ValueError(
-            f"the lqr agent has no controller for {kind}; it knows "
-            f"{', '.join(sorted(_LQR_BY_ENV))}"
+            f"the lqr agent has no controller for {kind}; it knows {', '.join(sorted(_LQR_BY_ENV))}"
         )
     module, _, attr = target.partition(":")
-    return getattr(importlib.import_module(module), attr)(env, seed=seed, **params)  # type: ignore[no-any-return]
+    return getattr(importlib.import_module(module), attr)(env, seed=seed, **params)

@@ -35,7 +35,7 @@ class AgentSpec:
         if callable(self.factory):
             return self.factory
         module, _, attr = self.factory.partition(":")
-        return getattr(importlib.import_module(module), attr)  # type: ignore[no-any-return]
+        return getattr(importlib.import_module(module), attr)
 
 
 _REGISTRY: dict[str, AgentSpec] = {}
@@ -114,21 +114,29 @@ def _check_params(name: str, factory: Callable[..., Any], params: dict[str, Any]
 
 def _register_builtins() -> None:
     register_agent(
-        "random", "lazyrl.agents.reference:RandomAgent",
-        "uniform random actions (any Box env)", learns=False,
+        "random",
+        "lazyrl.agents.reference:RandomAgent",
+        "uniform random actions (any Box env)",
+        learns=False,
     )
     register_agent(
-        "lqr", "lazyrl.agents.reference:make_lqr",
+        "lqr",
+        "lazyrl.agents.reference:make_lqr",
         "LQR reference: cart-centering, cart-pole (about upright), lane following "
-        "(plus curvature feed-forward)", learns=False,
+        "(plus curvature feed-forward)",
+        learns=False,
     )
     register_agent(
-        "idm", "lazyrl.envs.tailgating:IDMController",
-        "Intelligent Driver Model reference for tailgating", learns=False,
+        "idm",
+        "lazyrl.envs.tailgating:IDMController",
+        "Intelligent Driver Model reference for tailgating",
+        learns=False,
     )
     register_agent(
-        "time-gap", "lazyrl.envs.tailgating:TimeGapController",
-        "constant-time-gap ACC law reference for tailgating", learns=False,
+        "time-gap",
+        "lazyrl.envs.tailgating:TimeGapController",
+        "constant-time-gap ACC law reference for tailgating",
+        learns=False,
     )
 
 

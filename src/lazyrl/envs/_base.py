@@ -29,7 +29,7 @@ from lazyrl.types import FloatArray
 class LazyEnv(gym.Env[np.ndarray, np.ndarray]):
     """Base class of lazyrl's domains; see the module docstring for the contract."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
 
     state_names: ClassVar[tuple[str, ...]] = ()
     """Names of the observation coordinates, in order."""
