@@ -1,0 +1,66 @@
+"""Checks over the whole registry (STYLE.md 10): every lazyrl env passes Gymnasium's
+checker without warnings, is deterministic under a seed and follows LazyEnv's contract."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import lazyrl
+from lazyrl.envs import LazyEnv
+
+
+@pytest.mark.parametrize("env_id", lazyrl.ENV_IDS)
+def test_check_env_without_warnings(env_id):
+    env = gym.make(env_id)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped, skip_render_check=False)
+    assert [str(w.message) for w in caught] == []
+
+
+@pytest.mark.parametrize("env_id", lazyrl.ENV_IDS)
+def test_same_seed_same_rollout(env_id):
+    def rollout(seed: int) -> list:
+        env = gym.make(env_id)
+        actions = np.random.default_rng(7).uniform(
+            env.action_space.low, env.action_space.high, size=(60, env.action_space.shape[0])
+        )
+        obs, info = env.reset(seed=seed)
+        out = [(obs.tolist(), sorted(info.items()))]
+        for a in actions:
+            obs, r, term, trunc, info = env.step(a)
+            out.append((obs.tolist(), r, term, trunc, sorted((k, str(v)) for k, v in info.items())))
+            if term or trunc:
+                obs, info = env.reset()
+        return out
+
+    assert rollout(11) == rollout(11)
+    assert rollout(11) != rollout(12)
+
+
+@pytest.mark.parametrize("env_id", lazyrl.ENV_IDS)
+def test_lazyenv_contract(env_id):
+    env = gym.make(env_id)
+    base = env.unwrapped
+    assert isinstance(base, LazyEnv)
+    assert len(base.state_names) == env.observation_space.shape[0]
+    assert len(base.action_names) == env.action_space.shape[0]
+    assert set(base.failure_events) <= set(base.events)
+    low, high = base.scale_bounds
+    assert np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high > low)
+    assert env.observation_space.dtype == np.float32 and env.action_space.dtype == np.float32
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    _, _, _, _, info = env.step(env.action_space.sample())
+    assert set(base.events) <= set(info)
+    with pytest.raises(ValueError, match="action"):
+        env.step(np.full(env.action_space.shape, np.nan))
+    frame = gym.make(env_id, render_mode="rgb_array")
+    frame.reset(seed=0)
+    image = frame.render()
+    assert image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8
