@@ -14,13 +14,19 @@ import lazyrl
 from lazyrl.envs import LazyEnv
 
 
+# The one expected warning: the action spaces are in physical units (N, rad, m/s²) as the
+# paper's models are written in them, so Gymnasium's advice to normalize them does not apply.
+_EXPECTED = ("symmetric and normalized space",)
+
+
 @pytest.mark.parametrize("env_id", lazyrl.ENV_IDS)
-def test_check_env_without_warnings(env_id):
+def test_check_env_without_unexpected_warnings(env_id):
     env = gym.make(env_id)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env.unwrapped, skip_render_check=False)
-    assert [str(w.message) for w in caught] == []
+    messages = [str(w.message) for w in caught]
+    assert [m for m in messages if not any(e in m for e in _EXPECTED)] == []
 
 
 @pytest.mark.parametrize("env_id", lazyrl.ENV_IDS)

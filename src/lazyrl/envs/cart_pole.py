@@ -1,0 +1,486 @@
+"""Cart-pole balancing with a continuous force, and its LQR reference (DOMAINS.md §2, §8.5).
+
+Gymnasium's frictionless cart-pole equations (correct without friction, Florian 2007),
+explicit Euler with τ = 0.02 s, one decision per Euler step, and a bounded continuous
+force instead of Gymnasium's two fixed pushes. The pure functions :func:`transition`,
+:func:`reward` and :func:`terminal` hold the true dynamics for tests and for the DPN
+structure (whose exact features are in DOMAINS.md §2.3); :func:`linearize` and
+:class:`CartPoleLQR` give the reference controller.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from lazyrl.agents.reference import ReferenceAgent
+from lazyrl.envs._base import LazyEnv
+from lazyrl.envs.cart_centering import discrete_lqr
+from lazyrl.types import FloatArray
+
+GRAVITY = 9.8  # g [m/s²], Gymnasium's value
+MASSCART = 1.0  # m_c [kg]
+MASSPOLE = 0.1  # m_p [kg]
+LENGTH = 0.5  # l [m]: HALF the pole's length (the pivot-to-centre distance)
+TAU = 0.02  # Euler step τ [s] = one decision
+FORCE_MAX = 10.0  # |F| ≤ 10 N, Gymnasium's force_mag
+X_THRESHOLD = 2.4  # |x| > 2.4 m fails
+THETA_THRESHOLD = 12 * 2 * math.pi / 360  # |θ| > 12° (0.2094 rad, Gymnasium's exact value) fails
+COST_WEIGHTS = (0.01, 0.01, 1.0, 0.1, 0.001)  # on x², ẋ², θ², θ̇², (F/F_max)² (DOMAINS §8.5)
+
+
+def transition(
+    state: ArrayLike,
+    force: ArrayLike,
+    *,
+    tau: float = TAU,
+    gravity: float = GRAVITY,
+    masscart: float = MASSCART,
+    masspole: float = MASSPOLE,
+    length: float = LENGTH,
+) -> FloatArray:
+    """One explicit-Euler step of Gymnasium's frictionless cart-pole (DOMAINS.md §2.1).
+
+    .. math::
+
+        T = \\frac{F + m_p l \\dot\\theta^2 \\sin\\theta}{M},\\quad
+        \\ddot\\theta = \\frac{g \\sin\\theta - \\cos\\theta\\, T}
+                            {l\\,(4/3 - m_p \\cos^2\\theta / M)},\\quad
+        \\ddot x = T - \\frac{m_p l \\ddot\\theta \\cos\\theta}{M}
+
+    then ``x += τẋ, ẋ += τẍ, θ += τθ̇, θ̇ += τθ̈`` with the old values on the right.
+
+    Parameters
+    ----------
+    state : (..., 4) array_like
+        ``(x, ẋ, θ, θ̇)``, θ = 0 upright, positive θ leaning towards +x.
+    force : (..., 1) array_like
+        The force F [N] on the cart (not clipped here).
+    tau, gravity, masscart, masspole, length : float
+        Constants; ``length`` is half the pole length.
+
+    Returns
+    -------
+    next_state : (..., 4) float64 array
+    """
+    s = np.asarray(state, dtype=np.float64)
+    f = np.asarray(force, dtype=np.float64)[..., 0]
+    x, x_dot, theta, theta_dot = s[..., 0], s[..., 1], s[..., 2], s[..., 3]
+    total_mass = masscart + masspole
+    polemass_length = masspole * length
+    cos, sin = np.cos(theta), np.sin(theta)
+    temp = (f + polemass_length * theta_dot**2 * sin) / total_mass
+    theta_acc = (gravity * sin - cos * temp) / (
+        length * (4.0 / 3.0 - masspole * cos**2 / total_mass)
+    )
+    x_acc = temp - polemass_length * theta_acc * cos / total_mass
+    return np.stack(
+        (
+            x + tau * x_dot,
+            x_dot + tau * x_acc,
+            theta + tau * theta_dot,
+            theta_dot + tau * theta_acc,
+        ),
+        axis=-1,
+    )
+
+
+def terminal(
+    next_state: ArrayLike,
+    x_threshold: float = X_THRESHOLD,
+    theta_threshold: float = THETA_THRESHOLD,
+) -> NDArray[np.bool_]:
+    """True where the cart left the track (``|x| > x_threshold``) or the pole fell
+    (``|θ| > theta_threshold``), the two failures of §8.5.
+
+    Parameters
+    ----------
+    next_state : (..., 4) array_like
+
+    Returns
+    -------
+    (...) bool array
+    """
+    s = np.asarray(next_state, dtype=np.float64)
+    return (np.abs(s[..., 0]) > x_threshold) | (np.abs(s[..., 2]) > theta_threshold)
+
+
+def running_cost(
+    state: ArrayLike,
+    force: ArrayLike,
+    weights: ArrayLike = COST_WEIGHTS,
+    force_max: float = FORCE_MAX,
+) -> FloatArray:
+    """``w_x x² + w_ẋ ẋ² + w_θ θ² + w_θ̇ θ̇² + w_F (F/F_max)²`` on the state before the step.
+
+    Returns
+    -------
+    (...) float64 array
+    """
+    s = np.asarray(state, dtype=np.float64)
+    f = np.asarray(force, dtype=np.float64)[..., 0] / force_max
+    w = np.asarray(weights, dtype=np.float64)
+    return np.asarray((s * s) @ w[:4] + w[4] * f * f, dtype=np.float64)
+
+
+def reward(
+    state: ArrayLike,
+    force: ArrayLike,
+    next_state: ArrayLike,
+    *,
+    weights: ArrayLike = COST_WEIGHTS,
+    force_max: float = FORCE_MAX,
+    x_threshold: float = X_THRESHOLD,
+    theta_threshold: float = THETA_THRESHOLD,
+    penalty: float = 100.0,
+) -> FloatArray:
+    """Running cost plus an additive failure penalty (DOMAINS.md §8.0, §8.5).
+
+    .. math:: r = -(\\theta^2 + 0.1\\dot\\theta^2 + 0.01\\dot x^2 + 0.01 x^2
+              + 0.001 (F/10)^2) - 100\\cdot\\mathrm{failure}(s')
+
+    Returns
+    -------
+    (...) float64 array
+    """
+    failed = terminal(next_state, x_threshold, theta_threshold).astype(np.float64)
+    return -running_cost(state, force, weights, force_max) - penalty * failed
+
+
+def linearize(
+    *,
+    tau: float = TAU,
+    gravity: float = GRAVITY,
+    masscart: float = MASSCART,
+    masspole: float = MASSPOLE,
+    length: float = LENGTH,
+) -> tuple[FloatArray, FloatArray]:
+    """Analytic Jacobians of :func:`transition` at the upright equilibrium (0, 0, 0, 0), F = 0.
+
+    With ``M = m_c + m_p`` and ``d₀ = 4/3 − m_p/M``: ``∂θ̈/∂θ = g/(l d₀)``,
+    ``∂θ̈/∂F = −1/(M l d₀)``, ``∂ẍ/∂θ = −m_p g/(M d₀)``, ``∂ẍ/∂F = 1/M + m_p/(M² d₀)``;
+    the Euler step gives ``A_d = I + τ·A_c``, ``B_d = τ·B_c``.
+
+    Returns
+    -------
+    A_d : (4, 4) array
+    B_d : (4, 1) array
+    """
+    total_mass = masscart + masspole
+    d0 = 4.0 / 3.0 - masspole / total_mass
+    A_c = np.zeros((4, 4))
+    A_c[0, 1] = 1.0
+    A_c[2, 3] = 1.0
+    A_c[3, 2] = gravity / (length * d0)
+    A_c[1, 2] = -masspole * gravity / (total_mass * d0)
+    B_c = np.zeros((4, 1))
+    B_c[3, 0] = -1.0 / (total_mass * length * d0)
+    B_c[1, 0] = 1.0 / total_mass + masspole / (total_mass**2 * d0)
+    return np.eye(4) + tau * A_c, tau * B_c
+
+
+def _positive(value: Any, name: str) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a positive number, got {value!r}") from exc
+    if not np.isfinite(number) or number <= 0.0:
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    return number
+
+
+class ContinuousCartPoleEnv(LazyEnv):
+    """Cart-pole balancing with a continuous force (CP).
+
+    ## Description
+
+    The cart-pole domain of Forbes & Andre, "Practical reinforcement learning in
+    continuous domains", §5 ("keep the pole vertical, with zero velocities"), built on
+    Gymnasium's ``CartPole`` physics (Barto, Sutton & Anderson 1983; frictionless, hence the
+    correct equations per Florian 2007) with a continuous force (DOMAINS.md §2.2, §8.5).
+
+    ## Observation Space
+
+    | Num | Observation          | Min    | Max   | Unit  |
+    |-----|----------------------|--------|-------|-------|
+    | 0   | cart position x      | -3.4   | 3.4   | m     |
+    | 1   | cart velocity ẋ      | -50    | 50    | m/s   |
+    | 2   | pole angle θ         | -1.209 | 1.209 | rad   |
+    | 3   | pole angular vel. θ̇  | -50    | 50    | rad/s |
+
+    (defaults: the velocity limits are generous caps far above anything reachable while
+    the pole is up; x and θ are the failure thresholds plus one step at those caps, so the
+    failing state is a valid observation). ``scale_bounds`` is the world
+    ``|x| ≤ 2.4``, ``|θ| ≤ 12°`` with the typical velocity ranges ``|ẋ| ≤ 3``, ``|θ̇| ≤ 3.5``.
+
+    ## Action Space
+
+    ``Box(-10, 10, (1,), float32)``: the horizontal force F [N] on the cart (positive
+    pushes towards +x). Finite actions outside are clipped; NaN/inf raise ``ValueError``.
+
+    ## Transition Dynamics
+
+    Gymnasium's equations (:func:`transition`), with ``M = m_c + m_p``:
+    ``T = (F + m_p l θ̇² sin θ)/M``,
+    ``θ̈ = (g sin θ − cos θ·T) / (l (4/3 − m_p cos²θ / M))``,
+    ``ẍ = T − m_p l θ̈ cos θ / M``; explicit Euler ``x += τẋ, ẋ += τẍ, θ += τθ̇,
+    θ̇ += τθ̈`` with τ = 0.02 s; g = 9.8, m_c = 1, m_p = 0.1, l = 0.5 (half length).
+
+    ## Reward
+
+    ``r = −(θ² + 0.1·θ̇² + 0.01·ẋ² + 0.01·x² + 0.001·(F/10)²) − 100·failure'``: the running
+    cost on the state and force *before* the step plus an additive failure penalty
+    (§8.0, :func:`reward`).
+
+    ## Starting State
+
+    Every coordinate ~ U(−0.05, 0.05); ``reset(options={"state": (x, ẋ, θ, θ̇)})`` sets it
+    (it must lie in ``scale_bounds``).
+
+    ## Episode End
+
+    * Termination: ``|x| > 2.4`` (event ``out_of_world``) or ``|θ| > 12°`` (event
+      ``pole_down``), both failures. ``info["balance_steps"]`` / ``info["balance_time"]``
+      count the steps / seconds survived so far (comparable with Gymnasium's +1 per step).
+    * Truncation: 500 steps (10 s), from ``register(max_episode_steps=500)``.
+
+    ## Arguments
+
+    ``gravity``, ``masscart``, ``masspole``, ``length``, ``force_max``, ``tau``,
+    ``x_threshold``, ``theta_threshold``, ``failure_penalty``, ``cost_weights`` (on x², ẋ²,
+    θ², θ̇², (F/F_max)²), ``start_noise`` and ``render_mode`` (``None`` or ``"rgb_array"``).
+
+    >>> import gymnasium as gym
+    >>> import lazyrl
+    >>> env = gym.make("lazyrl/CartPole-v0")
+    >>> env
+    <TimeLimit<OrderEnforcing<PassiveEnvChecker<ContinuousCartPoleEnv<lazyrl/CartPole-v0>>>>>
+    >>> obs, info = env.reset(seed=0, options={"state": (0.0, 0.0, 0.1, 0.0)})
+    >>> obs, info["pole_down"], info["balance_steps"]
+    (array([0. , 0. , 0.1, 0. ], dtype=float32), False, 0)
+
+    ## Version History
+
+    * v0: initial version (DOMAINS.md §8.5).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012
+
+    state_names = ("x", "x_dot", "theta", "theta_dot")
+    action_names = ("F",)
+    events = ("out_of_world", "pole_down")
+    failure_events = ("out_of_world", "pole_down")
+
+    # Generous caps on the observed velocities: with |F| ≤ 10 N the cart accelerates at
+    # < 15 m/s² and must stay within ±2.4 m, the pole within ±12°, so neither velocity gets
+    # near these while an episode runs. Constant and bang-bang forces from anywhere in the
+    # start box reached at most |ẋ| = 7.5 m/s, |θ̇| = 5.2 rad/s, |x| = 2.51 m, |θ| = 0.30 rad
+    # on the failing step (tests/envs/test_cart_pole.py drives such forces to check it).
+    VELOCITY_CAPS = (50.0, 50.0)  # |ẋ| [m/s], |θ̇| [rad/s] of the observation box
+
+    def __init__(
+        self,
+        gravity: float = GRAVITY,
+        masscart: float = MASSCART,
+        masspole: float = MASSPOLE,
+        length: float = LENGTH,
+        force_max: float = FORCE_MAX,
+        tau: float = TAU,
+        x_threshold: float = X_THRESHOLD,
+        theta_threshold: float = THETA_THRESHOLD,
+        failure_penalty: float = 100.0,
+        cost_weights: ArrayLike = COST_WEIGHTS,
+        start_noise: float = 0.05,
+        render_mode: str | None = None,
+    ) -> None:
+        self.gravity = _positive(gravity, "gravity")  # g [m/s²]
+        self.masscart = _positive(masscart, "masscart")  # m_c [kg]
+        self.masspole = _positive(masspole, "masspole")  # m_p [kg]
+        self.length = _positive(length, "length")  # l [m], half the pole length
+        self.force_max = _positive(force_max, "force_max")  # |F| ≤ force_max [N]
+        self.tau = _positive(tau, "tau")  # Euler step = decision step [s]
+        self.x_threshold = _positive(x_threshold, "x_threshold")  # |x| > this fails [m]
+        self.theta_threshold = _positive(theta_threshold, "theta_threshold")  # [rad]
+        self.failure_penalty = float(failure_penalty)  # added on the failing step
+        if not np.isfinite(self.failure_penalty) or self.failure_penalty < 0:
+            raise ValueError(f"failure_penalty must be finite and ≥ 0, got {failure_penalty!r}")
+        weights = np.asarray(cost_weights, dtype=np.float64)
+        if weights.shape != (5,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
+            raise ValueError(f"cost_weights must be 5 finite values ≥ 0, got {cost_weights!r}")
+        self.cost_weights: FloatArray = weights  # on x², ẋ², θ², θ̇², (F/force_max)²
+        self.start_noise = float(start_noise)  # every coordinate ~ U(±start_noise) at reset
+        if not np.isfinite(self.start_noise) or self.start_noise < 0:
+            raise ValueError(f"start_noise must be finite and ≥ 0, got {start_noise!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                f"got {render_mode!r}"
+            )
+        self.render_mode = render_mode
+
+        vx_cap, omega_cap = self.VELOCITY_CAPS
+        obs_high = np.array(
+            [
+                self.x_threshold + self.tau * vx_cap,
+                vx_cap,
+                self.theta_threshold + self.tau * omega_cap,
+                omega_cap,
+            ],
+            dtype=np.float32,
+        )
+        self.observation_space = gym.spaces.Box(-obs_high, obs_high, dtype=np.float32)
+        self.action_space = gym.spaces.Box(
+            -np.float32(self.force_max), np.float32(self.force_max), shape=(1,), dtype=np.float32
+        )
+        # Typical velocities, used only to scale ψ into the unit box: under uniform random
+        # forces from the default start (20 000 episodes) the 99th percentiles were
+        # |ẋ| ≈ 1.1 m/s and |θ̇| ≈ 1.6 rad/s and the maxima 2.9 and 2.8; ±3 and ±3.5 cover
+        # them with a margin (a balancing controller stays far inside).
+        scale = np.array([self.x_threshold, 3.0, self.theta_threshold, 3.5])
+        self._scale_bounds = (-scale, scale.copy())
+        self.state: FloatArray | None = None
+        self._terminated = False
+        self.balance_steps = 0
+
+    @property
+    def dt(self) -> float:
+        """The decision step [s] (= ``tau``, one Euler step per decision)."""
+        return self.tau
+
+    def physics(self) -> dict[str, float]:
+        """The keyword arguments of :func:`transition` and :func:`linearize` for this env."""
+        return {
+            "tau": self.tau,
+            "gravity": self.gravity,
+            "masscart": self.masscart,
+            "masspole": self.masspole,
+            "length": self.length,
+        }
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start at ``options["state"]`` or with every coordinate ~ U(±start_noise)."""
+        super().reset(seed=seed)
+        start = self._start_state_option(options)
+        if start is None:
+            start = self.np_random.uniform(-self.start_noise, self.start_noise, size=4)
+        else:
+            low, high = self._scale_bounds
+            if np.any(start < low) or np.any(start > high):
+                raise ValueError(
+                    f"options['state'] {start.tolist()} lies outside the start box "
+                    f"(scale_bounds) ±{high.tolist()}"
+                )
+        self.state = np.asarray(start, dtype=np.float64)
+        self._terminated = False
+        self.balance_steps = 0
+        return self.state.astype(np.float32), self._info(False, False)
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Apply the (clipped) force for one Euler step; see the class docstring."""
+        if self.state is None or self._terminated:
+            raise RuntimeError("call reset() before step() (and after a terminated episode)")
+        force = self._clip_action(action)
+        next_state = transition(self.state, force, **self.physics())
+        r = float(
+            reward(
+                self.state,
+                force,
+                next_state,
+                weights=self.cost_weights,
+                force_max=self.force_max,
+                x_threshold=self.x_threshold,
+                theta_threshold=self.theta_threshold,
+                penalty=self.failure_penalty,
+            )
+        )
+        out = bool(abs(next_state[0]) > self.x_threshold)
+        down = bool(abs(next_state[2]) > self.theta_threshold)
+        self.state = next_state
+        self._terminated = out or down
+        if not self._terminated:
+            self.balance_steps += 1
+        info = self._info(out, down)
+        return next_state.astype(np.float32), r, self._terminated, False, info
+
+    def _info(self, out: bool, down: bool) -> dict[str, Any]:
+        info: dict[str, Any] = self._events_info(out_of_world=out, pole_down=down)
+        info["balance_steps"] = self.balance_steps
+        info["balance_time"] = self.balance_steps * self.tau
+        return info
+
+    def render(self) -> np.ndarray | None:
+        """A ``(120, 360, 3)`` uint8 frame: track, limits (red), cart (blue), pole (brown)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        height, width = 120, 360
+        frame = np.full((height, width, 3), 255, dtype=np.uint8)
+        extent = 1.25 * self.x_threshold
+        pixels_per_m = 0.5 * (width - 1) / extent
+        track_row = 95
+        frame[track_row : track_row + 2, :] = (120, 120, 120)
+        for limit in (-self.x_threshold, self.x_threshold):
+            c = round((limit + extent) * pixels_per_m)
+            frame[70:110, max(c - 1, 0) : c + 1] = (200, 30, 30)
+        if self.state is not None:
+            x, theta = float(self.state[0]), float(self.state[2])
+            c = int(np.clip(round((x + extent) * pixels_per_m), 0, width - 1))
+            frame[track_row - 12 : track_row, max(c - 14, 0) : c + 14] = (40, 70, 200)
+            pole = 2.0 * self.length * pixels_per_m
+            t = np.linspace(0.0, 1.0, 200)
+            cols = np.clip(np.round(c + t * pole * np.sin(theta)), 0, width - 1).astype(int)
+            rows = np.clip(np.round(track_row - 12 - t * pole * np.cos(theta)), 0, height - 1)
+            rows_i = rows.astype(int)
+            for dc in (-1, 0, 1):
+                frame[rows_i, np.clip(cols + dc, 0, width - 1)] = (150, 90, 40)
+        return frame
+
+
+class CartPoleLQR(ReferenceAgent):
+    """LQR about the upright equilibrium: ``F = clip(−K·(x, ẋ, θ, θ̇), ±force_max)``.
+
+    The model is :func:`linearize` (the Jacobian of the Euler step at upright); the
+    weights match the reward's quadratic terms (DOMAINS.md §8.5):
+    ``Q = diag(0.01, 0.01, 1, 0.1)`` on ``(x, ẋ, θ, θ̇)`` and
+    ``R = 0.001 / force_max² = 10⁻⁵`` on F (read from the env's ``cost_weights``).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A :class:`ContinuousCartPoleEnv`, possibly wrapped.
+    seed : int or None
+        Unused by the (deterministic) policy; kept for the agent interface.
+    gamma : float
+        Discount in (0, 1] (default 1).
+
+    Attributes
+    ----------
+    K_ : (1, 4) array
+        The gain.
+    P_ : (4, 4) array
+        The Riccati solution.
+    """
+
+    def __init__(self, env: gym.Env, seed: int | None = None, gamma: float = 1.0) -> None:
+        super().__init__(env, seed)
+        base = env.unwrapped
+        if not isinstance(base, ContinuousCartPoleEnv):
+            raise TypeError(f"CartPoleLQR needs a ContinuousCartPoleEnv, got {type(base)!r}")
+        gamma = float(gamma)
+        if not (0.0 < gamma <= 1.0):
+            raise ValueError(f"gamma must lie in (0, 1], got {gamma!r}")
+        self.gamma = gamma
+        A, B = linearize(**base.physics())
+        w = base.cost_weights
+        Q = np.diag(w[:4])
+        R = np.array([[w[4] / base.force_max**2]])
+        self.K_, self.P_ = discrete_lqr(A, B, Q, R, gamma)
+
+    def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
+        return np.clip(-self.K_ @ obs, self.action_low, self.action_high)
