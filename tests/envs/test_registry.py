@@ -13,7 +13,6 @@ from gymnasium.utils.env_checker import check_env
 import lazyrl
 from lazyrl.envs import LazyEnv
 
-
 # The one expected warning: the action spaces are in physical units (N, rad, m/s²) as the
 # paper's models are written in them, so Gymnasium's advice to normalize them does not apply.
 _EXPECTED = ("symmetric and normalized space",)
