@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Sequence
+from typing import Any, TypeVar
 
 import numpy as np
 
 from lazyrl.types import FloatArray
+
+_T = TypeVar("_T")
 
 ACTION_TOLERANCE = 1e-6
 """Actions within this distance outside their box count as on it (float32 rounding,
@@ -59,3 +62,93 @@ def check_in_box(
             f"{np.asarray(high).tolist()}] at index {np.flatnonzero(bad).tolist()}"
         )
     return np.clip(arr, low, high)
+
+
+def _to_float(value: Any, message: str) -> float:
+    """``float(value)``, or ``ValueError(message)`` when ``value`` is not a number."""
+    try:
+        return float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(message) from exc
+
+
+def positive_float(value: Any, name: str, *, allow_zero: bool = False) -> float:
+    """Return ``value`` as a finite float ``> 0`` (``≥ 0`` with ``allow_zero``), or raise.
+
+    The constructor arguments of the domains and controllers go through this (STYLE.md 13).
+
+    Raises
+    ------
+    ValueError
+        Naming ``name`` and the bad value, if ``value`` is not a number, is NaN or
+        infinite, or is out of range.
+    """
+    kind = "non-negative" if allow_zero else "positive"
+    message = f"{name} must be a finite {kind} number, got {value!r}"
+    number = _to_float(value, message)
+    if not np.isfinite(number) or number < 0.0 or (number == 0.0 and not allow_zero):
+        raise ValueError(message)
+    return number
+
+
+def negative_float(value: Any, name: str) -> float:
+    """Return ``value`` as a finite float ``< 0`` (a deceleration, say), or raise.
+
+    Raises
+    ------
+    ValueError
+        Naming ``name`` and the bad value, if ``value`` is not a finite negative number.
+    """
+    message = f"{name} must be a finite negative number, got {value!r}"
+    number = _to_float(value, message)
+    if not (np.isfinite(number) and number < 0.0):
+        raise ValueError(message)
+    return number
+
+
+def positive_range(value: Any, name: str) -> tuple[float, float]:
+    """Return ``value`` as a range ``(low, high)`` of finite floats with ``0 < low ≤ high``.
+
+    Used for the uniform ranges the domains draw from (segment lengths, speeds, times).
+
+    Raises
+    ------
+    ValueError
+        Naming ``name`` and the bad value, if ``value`` is not two numbers in that order.
+    """
+    message = f"{name} must be a range (low, high) with 0 < low <= high, got {value!r}"
+    try:
+        low, high = (float(v) for v in value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(message) from exc
+    if not (np.isfinite(low) and np.isfinite(high) and 0.0 < low <= high):
+        raise ValueError(message)
+    return low, high
+
+
+def discount_factor(value: Any, name: str = "gamma") -> float:
+    """Return ``value`` as a discount in ``(0, 1]``, or raise naming ``name``.
+
+    Raises
+    ------
+    ValueError
+        If ``value`` is not a number in ``(0, 1]`` (NaN included).
+    """
+    number = _to_float(value, f"{name} must lie in (0, 1], got {value!r}")
+    if not (0.0 < number <= 1.0):
+        raise ValueError(f"{name} must lie in (0, 1], got {number!r}")
+    return number
+
+
+def one_of(value: _T, name: str, choices: Sequence[object]) -> _T:
+    """Return ``value`` if it is one of ``choices``, else raise naming ``name`` and them.
+
+    Raises
+    ------
+    ValueError
+        If ``value`` is not among ``choices``.
+    """
+    if value not in choices:
+        listed = ", ".join(repr(c) for c in choices)
+        raise ValueError(f"{name} must be one of {listed}, got {value!r}")
+    return value

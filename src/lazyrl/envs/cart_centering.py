@@ -21,8 +21,10 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
+from lazyrl._validation import discount_factor, one_of, positive_float
 from lazyrl.agents.reference import ReferenceAgent
 from lazyrl.envs._base import LazyEnv
+from lazyrl.envs._control import discrete_lqr, unwrapped_env  # discrete_lqr: also public here
 from lazyrl.types import FloatArray
 
 # -- the dynamics as pure functions -------------------------------------------------
@@ -46,7 +48,7 @@ def zoh_matrices(dt: float) -> tuple[FloatArray, FloatArray]:
     B_d : (2, 1) array
         ``[[Δt²/2], [Δt]]``.
     """
-    dt = _positive(dt, "dt")
+    dt = positive_float(dt, "dt")
     augmented = np.zeros((3, 3))
     augmented[0, 1] = 1.0  # dx/dt = v
     augmented[1, 2] = 1.0  # dv/dt = a
@@ -144,43 +146,6 @@ def reward(
     return -(x * x + a * a) * dt - penalty * exited.astype(np.float64)
 
 
-def discrete_lqr(
-    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, gamma: float = 1.0
-) -> tuple[FloatArray, FloatArray]:
-    """Discounted discrete-time LQR gain and cost matrix (DOMAINS.md §5).
-
-    Solves the undiscounted Riccati equation with ``√γ·A`` and ``√γ·B``
-    (:func:`scipy.linalg.solve_discrete_are`), which is the discounted one.
-
-    .. math:: K = \\gamma (R + \\gamma B^\\top P B)^{-1} B^\\top P A,\\qquad u = -Kx
-
-    Returns
-    -------
-    K : (n_actions, n_states) array
-    P : (n_states, n_states) array
-        The cost-to-go ``xᵀPx`` of the (unclipped) policy.
-    """
-    root = float(np.sqrt(gamma))
-    A_g = root * np.asarray(A, dtype=np.float64)
-    B_g = root * np.asarray(B, dtype=np.float64)
-    Q_ = np.asarray(Q, dtype=np.float64)
-    R_ = np.atleast_2d(np.asarray(R, dtype=np.float64))
-    P = scipy.linalg.solve_discrete_are(A_g, B_g, Q_, R_)
-    K = np.linalg.solve(R_ + B_g.T @ P @ B_g, B_g.T @ P @ A_g)
-    return K, P
-
-
-def _positive(value: Any, name: str) -> float:
-    """``value`` as a positive finite float, or ``ValueError`` naming ``name``."""
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a positive number, got {value!r}") from exc
-    if not np.isfinite(number) or number <= 0.0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return number
-
-
 # -- the environments ---------------------------------------------------------------
 
 
@@ -274,22 +239,17 @@ class CartCenteringEnv(LazyEnv):
         start_p_max: float = 1.5,
         render_mode: str | None = None,
     ) -> None:
-        self.dt = _positive(dt, "dt")  # control interval Δt [s]
-        self.p_max = _positive(p_max, "p_max")  # world: |x| ≤ p_max [m]
-        self.v_max = _positive(v_max, "v_max")  # world: |v| ≤ v_max [m/s]
-        self.a_max = _positive(a_max, "a_max")  # action box: |a| ≤ a_max [m/s²]
-        self.exit_penalty = float(exit_penalty)  # added once when the cart leaves [reward]
-        if not np.isfinite(self.exit_penalty) or self.exit_penalty < 0:
-            raise ValueError(f"exit_penalty must be finite and ≥ 0, got {exit_penalty!r}")
+        self.dt = positive_float(dt, "dt")  # control interval Δt [s]
+        self.p_max = positive_float(p_max, "p_max")  # world: |x| ≤ p_max [m]
+        self.v_max = positive_float(v_max, "v_max")  # world: |v| ≤ v_max [m/s]
+        self.a_max = positive_float(a_max, "a_max")  # action box: |a| ≤ a_max [m/s²]
+        # added once when the cart leaves [reward]
+        self.exit_penalty = positive_float(exit_penalty, "exit_penalty", allow_zero=True)
         self.start_p_max = float(start_p_max)  # x₀ ~ U[−start_p_max, start_p_max] [m]
         if not (0.0 <= self.start_p_max <= self.p_max):
             raise ValueError(f"start_p_max must lie in [0, p_max={p_max}], got {start_p_max!r}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be None or one of {self.metadata['render_modes']}, "
-                f"got {render_mode!r}"
-            )
-        self.render_mode = render_mode
+        modes = (None, *self.metadata["render_modes"])
+        self.render_mode = one_of(render_mode, "render_mode", modes)
 
         self.bounds: FloatArray = np.array([self.p_max, self.v_max])
         reach = np.array(
@@ -470,16 +430,11 @@ class CartCenteringLQR(ReferenceAgent):
 
     def __init__(self, env: gym.Env, seed: int | None = None, gamma: float = 1.0) -> None:
         super().__init__(env, seed)
-        base = env.unwrapped
-        if not isinstance(base, CartCenteringEnv):
-            raise TypeError(f"CartCenteringLQR needs a cart-centering env, got {type(base)!r}")
-        gamma = float(gamma)
-        if not (0.0 < gamma <= 1.0):
-            raise ValueError(f"gamma must lie in (0, 1], got {gamma!r}")
-        self.gamma = gamma
+        base = unwrapped_env(env, CartCenteringEnv, "CartCenteringLQR", "cart-centering env")
+        self.gamma = discount_factor(gamma)
         self.dt = base.dt
         A, B = zoh_matrices(base.dt)
-        self.K_, self.P_ = discrete_lqr(A, B, np.diag([1.0, 0.0]), np.eye(1), gamma)
+        self.K_, self.P_ = discrete_lqr(A, B, np.diag([1.0, 0.0]), np.eye(1), self.gamma)
 
     def predicted_return(self, obs: ArrayLike) -> float:
         """``−Δt·sᵀPs``: the infinite-horizon return of the unclipped policy from ``obs``

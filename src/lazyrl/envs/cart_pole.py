@@ -17,9 +17,10 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from lazyrl._validation import discount_factor, one_of, positive_float
 from lazyrl.agents.reference import ReferenceAgent
 from lazyrl.envs._base import LazyEnv
-from lazyrl.envs.cart_centering import discrete_lqr
+from lazyrl.envs._control import discrete_lqr, unwrapped_env
 from lazyrl.types import FloatArray
 
 GRAVITY = 9.8  # g [m/s²], Gymnasium's value
@@ -183,16 +184,6 @@ def linearize(
     return np.eye(4) + tau * A_c, tau * B_c
 
 
-def _positive(value: Any, name: str) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a positive number, got {value!r}") from exc
-    if not np.isfinite(number) or number <= 0.0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return number
-
-
 class ContinuousCartPoleEnv(LazyEnv):
     """Cart-pole balancing with a continuous force (CP).
 
@@ -297,30 +288,24 @@ class ContinuousCartPoleEnv(LazyEnv):
         start_noise: float = 0.05,
         render_mode: str | None = None,
     ) -> None:
-        self.gravity = _positive(gravity, "gravity")  # g [m/s²]
-        self.masscart = _positive(masscart, "masscart")  # m_c [kg]
-        self.masspole = _positive(masspole, "masspole")  # m_p [kg]
-        self.length = _positive(length, "length")  # l [m], half the pole length
-        self.force_max = _positive(force_max, "force_max")  # |F| ≤ force_max [N]
-        self.tau = _positive(tau, "tau")  # Euler step = decision step [s]
-        self.x_threshold = _positive(x_threshold, "x_threshold")  # |x| > this fails [m]
-        self.theta_threshold = _positive(theta_threshold, "theta_threshold")  # [rad]
-        self.failure_penalty = float(failure_penalty)  # added on the failing step
-        if not np.isfinite(self.failure_penalty) or self.failure_penalty < 0:
-            raise ValueError(f"failure_penalty must be finite and ≥ 0, got {failure_penalty!r}")
+        self.gravity = positive_float(gravity, "gravity")  # g [m/s²]
+        self.masscart = positive_float(masscart, "masscart")  # m_c [kg]
+        self.masspole = positive_float(masspole, "masspole")  # m_p [kg]
+        self.length = positive_float(length, "length")  # l [m], half the pole length
+        self.force_max = positive_float(force_max, "force_max")  # |F| ≤ force_max [N]
+        self.tau = positive_float(tau, "tau")  # Euler step = decision step [s]
+        self.x_threshold = positive_float(x_threshold, "x_threshold")  # |x| > this fails [m]
+        self.theta_threshold = positive_float(theta_threshold, "theta_threshold")  # [rad]
+        # added on the failing step
+        self.failure_penalty = positive_float(failure_penalty, "failure_penalty", allow_zero=True)
         weights = np.asarray(cost_weights, dtype=np.float64)
         if weights.shape != (5,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
             raise ValueError(f"cost_weights must be 5 finite values ≥ 0, got {cost_weights!r}")
         self.cost_weights: FloatArray = weights  # on x², ẋ², θ², θ̇², (F/force_max)²
-        self.start_noise = float(start_noise)  # every coordinate ~ U(±start_noise) at reset
-        if not np.isfinite(self.start_noise) or self.start_noise < 0:
-            raise ValueError(f"start_noise must be finite and ≥ 0, got {start_noise!r}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be None or one of {self.metadata['render_modes']}, "
-                f"got {render_mode!r}"
-            )
-        self.render_mode = render_mode
+        # every coordinate ~ U(±start_noise) at reset
+        self.start_noise = positive_float(start_noise, "start_noise", allow_zero=True)
+        modes = (None, *self.metadata["render_modes"])
+        self.render_mode = one_of(render_mode, "render_mode", modes)
 
         vx_cap, omega_cap = self.VELOCITY_CAPS
         obs_high = np.array(
@@ -469,18 +454,13 @@ class CartPoleLQR(ReferenceAgent):
 
     def __init__(self, env: gym.Env, seed: int | None = None, gamma: float = 1.0) -> None:
         super().__init__(env, seed)
-        base = env.unwrapped
-        if not isinstance(base, ContinuousCartPoleEnv):
-            raise TypeError(f"CartPoleLQR needs a ContinuousCartPoleEnv, got {type(base)!r}")
-        gamma = float(gamma)
-        if not (0.0 < gamma <= 1.0):
-            raise ValueError(f"gamma must lie in (0, 1], got {gamma!r}")
-        self.gamma = gamma
+        base = unwrapped_env(env, ContinuousCartPoleEnv, "CartPoleLQR")
+        self.gamma = discount_factor(gamma)
         A, B = linearize(**base.physics())
         w = base.cost_weights
         Q = np.diag(w[:4])
         R = np.array([[w[4] / base.force_max**2]])
-        self.K_, self.P_ = discrete_lqr(A, B, Q, R, gamma)
+        self.K_, self.P_ = discrete_lqr(A, B, Q, R, self.gamma)
 
     def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
         return np.clip(-self.K_ @ obs, self.action_low, self.action_high)

@@ -3,9 +3,10 @@
 The paper's BAT simulator could not be found; this is the documented substitute: a
 kinematic bicycle at constant speed in road (Frenet) coordinates on a random road of
 straights, arcs and clothoids. The module holds the pure dynamics (:func:`transition`,
-:func:`reward`, :func:`terminal`), the road generator (:class:`Road`), the env
-(:class:`LaneFollowingEnv`) and its reference controller (:class:`LaneFollowingLQR`,
-LQR on the linearised error model plus curvature feed-forward).
+:func:`reward`, :func:`terminal`), the env (:class:`LaneFollowingEnv`) and its reference
+controller (:class:`LaneFollowingLQR`, LQR on the linearised error model plus curvature
+feed-forward). The road generator :class:`Road` lives in :mod:`lazyrl.envs._road` and is
+importable from here as before.
 """
 
 from __future__ import annotations
@@ -14,111 +15,14 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike
 
+from lazyrl._validation import discount_factor, one_of, positive_float, positive_range
 from lazyrl.agents.reference import ReferenceAgent
 from lazyrl.envs._base import LazyEnv
+from lazyrl.envs._control import discrete_lqr, unwrapped_env
+from lazyrl.envs._road import ARC_LENGTH, CLOTHOID_LENGTH, RADIUS, STRAIGHT_LENGTH, Road
 from lazyrl.types import FloatArray
-
-
-def _positive(name: str, value: float, allow_zero: bool = False) -> float:
-    value = float(value)
-    if not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
-        bound = "non-negative" if allow_zero else "positive"
-        raise ValueError(f"{name} must be a finite {bound} number, got {value!r}")
-    return value
-
-
-def _interval(name: str, value: tuple[float, float]) -> tuple[float, float]:
-    low, high = (float(v) for v in value)
-    if not (np.isfinite(low) and np.isfinite(high) and 0 < low <= high):
-        raise ValueError(f"{name} must be a range (low, high) with 0 < low <= high, got {value!r}")
-    return low, high
-
-
-# -- the road ------------------------------------------------------------------------
-
-
-class Road:
-    """Centre-line curvature κ(s) of a random highway (DOMAINS.md §3.2).
-
-    Alternating straights (length U[100, 300] m) and arcs (length U[150, 400] m,
-    radius U[300, 1500] m, random sign), each arc entered and left through a clothoid
-    of 50 m (κ linear in s). κ is piecewise linear in s, stored as knots; the road
-    starts with a straight at s = 0 and grows on demand, drawing only from its own
-    generator, so the same generator always yields the same road however far it is
-    queried.
-
-    Parameters
-    ----------
-    rng : numpy.random.Generator, int or None
-        The road's random stream (normalised with ``numpy.random.default_rng``).
-    curved : bool
-        ``False`` gives a straight road (κ ≡ 0), for tests and demonstrations.
-    straight_length, arc_length, radius : (float, float)
-        Uniform ranges [m].
-    clothoid_length : float
-        Length of each transition curve [m].
-    """
-
-    def __init__(
-        self,
-        rng: np.random.Generator | int | None = None,
-        *,
-        curved: bool = True,
-        straight_length: tuple[float, float] = (100.0, 300.0),
-        arc_length: tuple[float, float] = (150.0, 400.0),
-        radius: tuple[float, float] = (300.0, 1500.0),
-        clothoid_length: float = 50.0,
-    ) -> None:
-        self.rng = np.random.default_rng(rng)
-        self.curved = bool(curved)
-        self.straight_length = _interval("straight_length", straight_length)
-        self.arc_length = _interval("arc_length", arc_length)
-        self.radius = _interval("radius", radius)
-        self.clothoid_length = _positive("clothoid_length", clothoid_length)
-        self._knots_s: list[float] = [0.0]
-        self._knots_kappa: list[float] = [0.0]
-        self._next_is_straight = True
-        self._arrays = (np.zeros(1), np.zeros(1))
-
-    @property
-    def length(self) -> float:
-        """Arc length generated so far [m]."""
-        return self._knots_s[-1]
-
-    def extend_to(self, s_max: float) -> None:
-        """Generate segments until the road covers ``[0, s_max]``."""
-        if not self.curved or s_max <= self.length:
-            return
-        while self.length < s_max:
-            s = self.length
-            if self._next_is_straight:
-                self._add(s + self.rng.uniform(*self.straight_length), 0.0)
-            else:
-                arc = self.rng.uniform(*self.arc_length)
-                kappa = self.rng.choice((-1.0, 1.0)) / self.rng.uniform(*self.radius)
-                s += self.clothoid_length
-                self._add(s, kappa)
-                self._add(s + arc, kappa)
-                self._add(s + arc + self.clothoid_length, 0.0)
-            self._next_is_straight = not self._next_is_straight
-        self._arrays = (np.array(self._knots_s), np.array(self._knots_kappa))
-
-    def _add(self, s: float, kappa: float) -> None:
-        self._knots_s.append(float(s))
-        self._knots_kappa.append(float(kappa))
-
-    def curvature(self, s: ArrayLike) -> FloatArray:
-        """κ(s) [1/m] at arc lengths ``s`` (any shape; s < 0 reads κ(0) = 0)."""
-        s_arr = np.asarray(s, dtype=np.float64)
-        if not self.curved:
-            return np.zeros_like(s_arr)
-        self.extend_to(float(np.max(s_arr)) + 1.0)
-        knots_s, knots_kappa = self._arrays
-        return np.interp(s_arr, knots_s, knots_kappa)
-
 
 # -- pure dynamics --------------------------------------------------------------------
 
@@ -215,7 +119,7 @@ def lqr_gain(
     About the feed-forward steering δ_ff = atan(Lκ) (and κ ≈ 0 for the gain):
     ``e_y' = e_y + vΔt·e_ψ``, ``e_ψ' = e_ψ + (vΔt/L)·δ̃`` and, with the lag,
     ``δ̃' = (1 − Δt/τ)δ̃ + (Δt/τ)ũ``; weights from the reward, Q = diag(Δt, 0[, 0]),
-    R = w·Δt/u_max²; discounting by solving the DARE with √γ·A, √γ·B.
+    R = w·Δt/u_max²; discounted through :func:`~lazyrl.envs._control.discrete_lqr`.
 
     Returns
     -------
@@ -231,9 +135,7 @@ def lqr_gain(
     q = np.zeros((a.shape[0], a.shape[0]))
     q[0, 0] = dt
     r = np.array([[control_weight * dt / u_max**2]])
-    a, b = np.sqrt(gamma) * a, np.sqrt(gamma) * b
-    p = scipy.linalg.solve_discrete_are(a, b, q, r)
-    return np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)[0]
+    return discrete_lqr(a, b, q, r, gamma)[0][0]
 
 
 # -- the environment ------------------------------------------------------------------
@@ -345,46 +247,52 @@ class LaneFollowingEnv(LazyEnv):
         departure_penalty: float = 50.0,
         preview_time: float = 1.0,
         road: str = "random",
-        straight_length: tuple[float, float] = (100.0, 300.0),
-        arc_length: tuple[float, float] = (150.0, 400.0),
-        radius: tuple[float, float] = (300.0, 1500.0),
-        clothoid_length: float = 50.0,
+        straight_length: tuple[float, float] = STRAIGHT_LENGTH,
+        arc_length: tuple[float, float] = ARC_LENGTH,
+        radius: tuple[float, float] = RADIUS,
+        clothoid_length: float = CLOTHOID_LENGTH,
         start_e_y: float = 0.5,
         start_e_psi: float = 0.01,
         start_s_range: float = 1000.0,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if road not in ("random", "straight"):
-            raise ValueError(f"road must be 'random' or 'straight', got {road!r}")
-        self.render_mode = render_mode
-        self.dt = _positive("dt", dt)  # decision and Euler step [s]
-        self.speed = _positive("speed", speed)  # constant forward speed v [m/s]
-        self.wheelbase = _positive("wheelbase", wheelbase)  # L [m]
-        self.u_max = _positive("u_max", u_max)  # steering bound [rad]
-        self.lane_width = _positive("lane_width", lane_width)  # W [m], US Interstate 12 ft
+        modes = (None, *self.metadata["render_modes"])
+        self.render_mode = one_of(render_mode, "render_mode", modes)
+        one_of(road, "road", ("random", "straight"))
+        self.dt = positive_float(dt, "dt")  # decision and Euler step [s]
+        self.speed = positive_float(speed, "speed")  # constant forward speed v [m/s]
+        self.wheelbase = positive_float(wheelbase, "wheelbase")  # L [m]
+        self.u_max = positive_float(u_max, "u_max")  # steering bound [rad]
+        self.lane_width = positive_float(lane_width, "lane_width")  # W [m], US Interstate 12 ft
         self.lane_half_width = self.lane_width / 2  # departure threshold on |e_y| [m]
         self.steering_lag = bool(steering_lag)  # first-order steering actuator on/off
-        self.tau_delta = _positive("tau_delta", tau_delta)  # steering time constant [s]
+        self.tau_delta = positive_float(tau_delta, "tau_delta")  # steering time constant [s]
         self.noise = bool(noise)  # process noise on/off
-        self.noise_e_y = _positive("noise_e_y", noise_e_y, allow_zero=True)  # std [m/step]
-        self.noise_e_psi = _positive("noise_e_psi", noise_e_psi, True)  # std [rad/step]
+        # process-noise stds [m/step], [rad/step]
+        self.noise_e_y = positive_float(noise_e_y, "noise_e_y", allow_zero=True)
+        self.noise_e_psi = positive_float(noise_e_psi, "noise_e_psi", allow_zero=True)
         # std of the sensor noise on the observed e_y [m]; §3.2 suggests 0.05 when on
-        self.measurement_noise = _positive("measurement_noise", measurement_noise, True)
-        self.control_weight = _positive("control_weight", control_weight, True)  # on (u/u_max)²
-        self.departure_penalty = _positive("departure_penalty", departure_penalty, True)
-        self.preview_time = _positive("preview_time", preview_time, True)  # κ_ahead at s+v·this
+        self.measurement_noise = positive_float(
+            measurement_noise, "measurement_noise", allow_zero=True
+        )
+        # weight on (u/u_max)² in the reward
+        self.control_weight = positive_float(control_weight, "control_weight", allow_zero=True)
+        self.departure_penalty = positive_float(
+            departure_penalty, "departure_penalty", allow_zero=True
+        )
+        # κ_ahead is read at s + v·preview_time [s]
+        self.preview_time = positive_float(preview_time, "preview_time", allow_zero=True)
         self.road = road
         self._road_args: dict[str, Any] = {
             "curved": road == "random",
-            "straight_length": _interval("straight_length", straight_length),
-            "arc_length": _interval("arc_length", arc_length),
-            "radius": _interval("radius", radius),
-            "clothoid_length": _positive("clothoid_length", clothoid_length),
+            "straight_length": positive_range(straight_length, "straight_length"),
+            "arc_length": positive_range(arc_length, "arc_length"),
+            "radius": positive_range(radius, "radius"),
+            "clothoid_length": positive_float(clothoid_length, "clothoid_length"),
         }
-        self.start_e_y = _positive("start_e_y", start_e_y, True)  # half-width of U[−, +] [m]
-        self.start_e_psi = _positive("start_e_psi", start_e_psi, True)  # [rad]
-        self.start_s_range = _positive("start_s_range", start_s_range, True)  # [m]
+        # half-widths of the uniform start draws of e_y [m], e_ψ [rad], and the range of s [m]
+        self.start_e_y = positive_float(start_e_y, "start_e_y", allow_zero=True)
+        self.start_e_psi = positive_float(start_e_psi, "start_e_psi", allow_zero=True)
+        self.start_s_range = positive_float(start_s_range, "start_s_range", allow_zero=True)
         if self.start_e_y > self.lane_half_width:
             raise ValueError(
                 f"start_e_y {start_e_y} lies outside the lane (half width {self.lane_half_width})"
@@ -529,12 +437,8 @@ class LaneFollowingLQR(ReferenceAgent):
 
     def __init__(self, env: gym.Env, seed: int | None = None, gamma: float = 1.0) -> None:
         super().__init__(env, seed)
-        base = env.unwrapped
-        if not isinstance(base, LaneFollowingEnv):
-            raise TypeError(f"LaneFollowingLQR needs a LaneFollowingEnv, got {type(base).__name__}")
-        if not 0 < gamma <= 1:
-            raise ValueError(f"gamma must lie in (0, 1], got {gamma!r}")
-        self.gamma = float(gamma)
+        base = unwrapped_env(env, LaneFollowingEnv, "LaneFollowingLQR")
+        self.gamma = discount_factor(gamma)
         self.wheelbase = base.wheelbase
         self.steering_lag = base.steering_lag
         self.gain: FloatArray = lqr_gain(

@@ -18,32 +18,11 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike
 
+from lazyrl._validation import negative_float, one_of, positive_float, positive_range
 from lazyrl.agents.reference import ReferenceAgent
 from lazyrl.envs._base import LazyEnv
+from lazyrl.envs._control import unwrapped_env
 from lazyrl.types import FloatArray
-
-
-def _number(name: str, value: float, low: float = 0.0, strict: bool = True) -> float:
-    value = float(value)
-    if not np.isfinite(value) or value < low or (strict and value == low):
-        rel = ">" if strict else ">="
-        raise ValueError(f"{name} must be a finite number {rel} {low}, got {value!r}")
-    return value
-
-
-def _negative(name: str, value: float) -> float:
-    value = float(value)
-    if not (np.isfinite(value) and value < 0):
-        raise ValueError(f"{name} must be a finite negative number, got {value!r}")
-    return value
-
-
-def _interval(name: str, value: tuple[float, float]) -> tuple[float, float]:
-    low, high = (float(v) for v in value)
-    if not (np.isfinite(low) and np.isfinite(high) and 0 < low <= high):
-        raise ValueError(f"{name} must be a range (low, high) with 0 < low <= high, got {value!r}")
-    return low, high
-
 
 # -- pure dynamics --------------------------------------------------------------------
 
@@ -260,30 +239,34 @@ class TailgatingEnv(LazyEnv):
         start_gap_factor: tuple[float, float] = (1.0, 2.0),
         max_gap: float = 10_000.0,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.render_mode = render_mode
-        self.dt = _number("dt", dt)  # decision step [s]
-        self.v_max = _number("v_max", v_max)  # speed limit of both cars [m/s] (120 km/h)
-        self.a_min = _negative("a_min", a_min)  # hardest ego braking [m/s²] (< 0)
-        self.a_max = _number("a_max", a_max)  # strongest ego acceleration [m/s²]
-        self.car_length = _number("car_length", car_length, strict=False)  # ℓ [m]
-        self.s0 = _number("s0", s0, strict=False)  # jam distance of d_safe [m]
-        self.h_safe = _number("h_safe", h_safe, strict=False)  # safe time headway [s]
-        self.tailgating_weight = _number("tailgating_weight", tailgating_weight, strict=False)
-        self.collision_penalty = _number("collision_penalty", collision_penalty, strict=False)
-        self.lead_speed_range = _interval("lead_speed_range", lead_speed_range)  # v_L* [m/s]
-        self.lead_resample_time = _interval("lead_resample_time", lead_resample_time)  # [s]
-        self.lead_accel = _number("lead_accel", lead_accel)  # IDM a_max of the lead [m/s²]
+        modes = (None, *self.metadata["render_modes"])
+        self.render_mode = one_of(render_mode, "render_mode", modes)
+        self.dt = positive_float(dt, "dt")  # decision step [s]
+        self.v_max = positive_float(v_max, "v_max")  # speed limit of both cars [m/s] (120 km/h)
+        self.a_min = negative_float(a_min, "a_min")  # hardest ego braking [m/s²] (< 0)
+        self.a_max = positive_float(a_max, "a_max")  # strongest ego acceleration [m/s²]
+        self.car_length = positive_float(car_length, "car_length", allow_zero=True)  # ℓ [m]
+        self.s0 = positive_float(s0, "s0", allow_zero=True)  # jam distance of d_safe [m]
+        self.h_safe = positive_float(h_safe, "h_safe", allow_zero=True)  # safe time headway [s]
+        self.tailgating_weight = positive_float(
+            tailgating_weight, "tailgating_weight", allow_zero=True
+        )
+        self.collision_penalty = positive_float(
+            collision_penalty, "collision_penalty", allow_zero=True
+        )
+        self.lead_speed_range = positive_range(lead_speed_range, "lead_speed_range")  # v_L* [m/s]
+        self.lead_resample_time = positive_range(lead_resample_time, "lead_resample_time")  # [s]
+        self.lead_accel = positive_float(lead_accel, "lead_accel")  # IDM a_max of the lead [m/s²]
         self.lead_accel_limits = (float(lead_accel_limits[0]), float(lead_accel_limits[1]))
         if not self.lead_accel_limits[0] < 0 < self.lead_accel_limits[1]:
             raise ValueError(f"lead_accel_limits must bracket 0, got {lead_accel_limits!r}")
-        self.braking_rate = _number("braking_rate", braking_rate, strict=False)  # events/s
-        self.braking_decel = _negative("braking_decel", braking_decel)  # [m/s²] (< 0)
-        self.braking_duration = _interval("braking_duration", braking_duration)  # [s]
-        self.start_speed = _interval("start_speed", start_speed)  # v = v_L at reset [m/s]
-        self.start_gap_factor = _interval("start_gap_factor", start_gap_factor)  # × d_safe
-        self.max_gap = _number("max_gap", max_gap)  # range of the gap sensor [m]
+        # rate of the lead's braking events [1/s]
+        self.braking_rate = positive_float(braking_rate, "braking_rate", allow_zero=True)
+        self.braking_decel = negative_float(braking_decel, "braking_decel")  # [m/s²] (< 0)
+        self.braking_duration = positive_range(braking_duration, "braking_duration")  # [s]
+        self.start_speed = positive_range(start_speed, "start_speed")  # v = v_L at reset [m/s]
+        self.start_gap_factor = positive_range(start_gap_factor, "start_gap_factor")  # × d_safe
+        self.max_gap = positive_float(max_gap, "max_gap")  # range of the gap sensor [m]
         if self.lead_speed_range[1] > self.v_max or self.start_speed[1] > self.v_max:
             raise ValueError("lead_speed_range and start_speed must not exceed v_max")
         # per-step probability of a braking event: a Poisson process of rate braking_rate
@@ -414,13 +397,6 @@ def _draw_road(gap: float, d_safe: float, car_length: float) -> np.ndarray:
 # -- reference controllers ---------------------------------------------------------------
 
 
-def _tailgating_env(env: gym.Env, who: str) -> TailgatingEnv:
-    base = env.unwrapped
-    if not isinstance(base, TailgatingEnv):
-        raise TypeError(f"{who} needs a TailgatingEnv, got {type(base).__name__}")
-    return base
-
-
 def idm_acceleration(
     state: ArrayLike,
     *,
@@ -478,13 +454,13 @@ class IDMController(ReferenceAgent):
         s0: float | None = None,
     ) -> None:
         super().__init__(env, seed)
-        base = _tailgating_env(env, "IDMController")
-        self.T = _number("T", T)
-        self.a_max = _number("a_max", a_max)
-        self.b = _number("b", b)
-        self.delta = _number("delta", delta)
-        self.v0 = _number("v0", base.v_max if v0 is None else v0)
-        self.s0 = _number("s0", base.s0 if s0 is None else s0, strict=False)
+        base = unwrapped_env(env, TailgatingEnv, "IDMController")
+        self.T = positive_float(T, "T")
+        self.a_max = positive_float(a_max, "a_max")
+        self.b = positive_float(b, "b")
+        self.delta = positive_float(delta, "delta")
+        self.v0 = positive_float(base.v_max if v0 is None else v0, "v0")
+        self.s0 = positive_float(base.s0 if s0 is None else s0, "s0", allow_zero=True)
 
     def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
         a = idm_acceleration(
@@ -512,9 +488,9 @@ class TimeGapController(ReferenceAgent):
         self, env: gym.Env, seed: int | None = None, k1: float = 0.1, k2: float = 0.5
     ) -> None:
         super().__init__(env, seed)
-        base = _tailgating_env(env, "TimeGapController")
-        self.k1 = _number("k1", k1, strict=False)
-        self.k2 = _number("k2", k2, strict=False)
+        base = unwrapped_env(env, TailgatingEnv, "TimeGapController")
+        self.k1 = positive_float(k1, "k1", allow_zero=True)
+        self.k2 = positive_float(k2, "k2", allow_zero=True)
         self.s0, self.h_safe = base.s0, base.h_safe
 
     def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
