@@ -43,11 +43,11 @@ def test_clip_action_clips_finite_values_and_refuses_nan():
 
 
 def test_check_in_box_tolerates_float32_rounding_only():
-    low, high = np.array([-0.03]), np.array([0.03])
-    assert float(np.float32(0.03)) > 0.03
-    np.testing.assert_array_equal(check_in_box(np.float32(0.03), low, high), [0.03])
+    low, high = np.array([-0.1]), np.array([0.1])
+    assert float(np.float32(0.1)) > 0.1  # a float32 action space's bound lies outside
+    np.testing.assert_array_equal(check_in_box(np.float32(0.1), low, high), [0.1])
     with pytest.raises(ValueError, match=r"outside its box .* index \[0\]"):
-        check_in_box([0.03 + 10 * ACTION_TOLERANCE], low, high)
+        check_in_box([0.1 + 10 * ACTION_TOLERANCE], low, high)
 
 
 def test_number_checks():
