@@ -1,0 +1,257 @@
+"""Online estimators of the DPN's nodes (paper §3.1; DOMAINS.md §6.2, §8.3, §8.10).
+
+Gaussian nodes — ridge least squares by a QR update
+    The paper solves the normal equations from accumulated statistics,
+    ``A = λI + Σφφᵀ``, ``b = Σφy`` (DOMAINS.md §6.2). We keep that estimator with two
+    changes. (1) The ridge is relative to each feature's own scale:
+    ``A = λ·diag(s²) + Σφφᵀ`` with ``s_j²`` the running mean of ``φ_j²`` (1 for the bias),
+    i.e. λ = 10⁻⁶ applied to standardized features. An absolute λ is not unit-free: lane
+    following's ``u²`` (u ≤ 0.03 rad, so Σ(u²)² over 2,000 steps is ~10⁻⁵) was shrunk by
+    tens of percent and its reward node's held-out error was 4·10⁵ times that of
+    ``lstsq``; with the relative ridge every node matches ``lstsq`` (DOMAINS.md §8.10).
+    (2) We hold a square root instead of ``A``: the upper-triangular ``R`` of ``[Φ, y]``,
+    updated by a QR factorization of ``[R; φ_new, y_new]``; ``RᵀR = [A₀, b; bᵀ, Σy²]``, so
+    the normal equations are accumulated exactly, θ comes from one more small QR of
+    ``[R S⁻¹; √λ I]`` with the conditioning of Φ rather than of ΦᵀΦ, and the residual sum
+    of squares falls out without the cancellation of ``Σy² − θᵀb``. (Measured on
+    cart-pole's exact features, 2,000 random transitions: κ(A) reaches 2·10⁶ for θ within
+    ±12° and 10³ within ±1 rad; Cholesky/LU on ``A`` and this QR route gave the same
+    coefficient errors there, both the bias of λ — so the QR route is a margin for
+    worse-conditioned user features and buys the exact residual; it was not forced by
+    cart-pole.) All Gaussian nodes are updated in one batched ``numpy.linalg.qr`` call,
+    padded to a common width with all-zero columns that stay decoupled.
+
+Bernoulli nodes — online Laplace logistic regression
+    ``terminated`` is ``Bernoulli(sigmoid(θᵀφ))`` with a Gaussian prior ``N(0, λ_b⁻¹ I)``
+    (the L2 penalty). Each observation is absorbed by the sequential Laplace update
+    (Chapelle & Li 2011, "An empirical evaluation of Thompson sampling", Alg. 3, with a
+    full precision matrix): the new mean is the exact mode of ``N(θ; m, H⁻¹) · p(y | θ)``
+    and the precision grows by the curvature at that mode, ``H += σ'(z*) φφᵀ``. For one
+    observation the mode lies on the line ``m + t·H⁻¹φ``, so it is found by a safeguarded
+    scalar Newton iteration. Why this method: its cost and memory are O(p²) per update,
+    independent of the number of transitions (an exact IRLS refit would keep every
+    transition and cost O(n p²) per step); it never diverges on the separable data of a
+    deterministic failure boundary (the prior precision bounds every step), and in our
+    measurements it matches the batch L2-penalized MAP's accuracy on box-shaped failure
+    regions. Its price is order dependence: curvature added early is never revisited.
+    A batch is absorbed row by row, so a batch update equals the loop of single updates.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import cast
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lazyrl.types import FloatArray
+
+
+def qr_update(r: FloatArray, rows: FloatArray) -> FloatArray:
+    """Absorb new rows into stacked triangular factors: ``R' = qr([R; rows])``.
+
+    Parameters
+    ----------
+    r : (k, q, q) array
+        Upper-triangular factors of ``k`` augmented least-squares problems.
+    rows : (k, m, q) array
+        New rows ``[φ, y]`` of each problem.
+
+    Returns
+    -------
+    (k, q, q) array
+        The updated factors: ``R'ᵀR' = RᵀR + rowsᵀrows`` for each problem.
+    """
+    return cast(FloatArray, np.linalg.qr(np.concatenate([r, rows], axis=1), mode="r"))
+
+
+def solve_factor(r: FloatArray, ridge: float, n: int) -> tuple[FloatArray, FloatArray]:
+    """Return the scaled-ridge solution and the residual sum of squares from data factors.
+
+    Solves ``min ‖Φθ − y‖² + λ Σ_j s_j² θ_j²`` with ``s_j² = Σφ_j²/n`` (each feature's mean
+    square; 1 for the bias and for an all-zero feature), by one QR of
+    ``[R_Φ S⁻¹, R_y; √λ I, 0]`` for ``β = Sθ``.
+
+    Parameters
+    ----------
+    r : (k, p + 1, p + 1) array
+        Upper-triangular factors of ``[Φ, y]`` (``RᵀR = [Φ, y]ᵀ[Φ, y]``).
+    ridge : float
+        λ.
+    n : int
+        Number of rows absorbed (≥ 1).
+
+    Returns
+    -------
+    theta : (k, p) array
+    rss : (k,) array
+        ``‖Φθ − y‖²``, clipped at 0.
+    """
+    k, q, _ = r.shape
+    p = q - 1
+    scale = np.sqrt(np.einsum("kij,kij->kj", r[:, :, :p], r[:, :, :p]) / n)
+    scale[scale == 0.0] = 1.0
+    aug = np.zeros((k, q + p, q))
+    aug[:, :q, :p] = r[:, :, :p] / scale[:, None, :]
+    aug[:, :q, p] = r[:, :, p]
+    idx = np.arange(p)
+    aug[:, q + idx, idx] = math.sqrt(ridge)
+    rr = cast(FloatArray, np.linalg.qr(aug, mode="r"))
+    beta = np.linalg.solve(rr[:, :p, :p], rr[:, :p, p:])[..., 0]
+    rss = rr[:, p, p] ** 2 - ridge * np.einsum("ij,ij->i", beta, beta)
+    return beta / scale, np.maximum(rss, 0.0)
+
+
+class GaussianBank:
+    """Scaled-ridge least squares for ``k`` linear-Gaussian nodes, updated together (§3.1).
+
+    Parameters
+    ----------
+    sizes : sequence of int
+        Number of coefficients (bias included) of each node.
+    ridge : float
+        λ > 0 (DOMAINS.md §8.10: 10⁻⁶), relative to each feature's mean square.
+
+    Attributes
+    ----------
+    coef_ : (k, p_max) array
+        The current θ of each node, zero beyond its own size (all zero before any data).
+    rss_ : (k,) array
+        The residual sum of squares of each node at its current θ.
+    n_ : int
+        Rows absorbed.
+    """
+
+    def __init__(self, sizes: Sequence[int], ridge: float) -> None:
+        self.sizes = tuple(int(s) for s in sizes)
+        self.ridge = float(ridge)
+        self.width = max(self.sizes, default=0)
+        q = self.width + 1
+        self._r = np.zeros((len(self.sizes), q, q))
+        self.coef_ = np.zeros((len(self.sizes), self.width))
+        self.rss_ = np.zeros(len(self.sizes))
+        self.n_ = 0
+
+    def rows_buffer(self, n: int) -> FloatArray:
+        """A zeroed ``(k, n, p_max + 1)`` array for :meth:`update` to be filled in place."""
+        return np.zeros((len(self.sizes), n, self.width + 1))
+
+    def update(self, rows: FloatArray) -> FloatArray:
+        """Absorb ``rows`` (``[φ, 0-padding, y]`` per node, n ≥ 1) and return Δθ ``(k, p_max)``."""
+        self._r = qr_update(self._r, rows)
+        self.n_ += rows.shape[1]
+        theta, self.rss_ = solve_factor(self._r, self.ridge, self.n_)
+        delta = theta - self.coef_
+        self.coef_ = theta
+        return delta
+
+
+def _sigmoid(z: float) -> float:
+    if z >= 0:
+        return 1.0 / (1.0 + math.exp(-z))
+    e = math.exp(z)
+    return e / (1.0 + e)
+
+
+def laplace_logit_mode(z0: float, s: float, y: float, tol: float = 1e-12) -> float:
+    """Solve ``z = z0 − s·(σ(z) − y)`` for the logit at the posterior mode.
+
+    With prior ``N(m, H⁻¹)`` and one observation ``y`` at features φ, the mode is
+    ``m − H⁻¹φ·(σ(z*) − y)`` where ``z* = φᵀ(mode)`` solves this equation, ``z0 = φᵀm``
+    and ``s = φᵀH⁻¹φ``. The left side minus the right is increasing in ``z``, so the root
+    is unique; Newton steps are kept inside a shrinking bracket (bisection fallback).
+    """
+    lo, hi = z0 - s * (1.0 - y), z0 + s * y  # z − z0 = s·(y − σ) with σ ∈ (0, 1)
+    z = z0
+    for _ in range(200):
+        sig = _sigmoid(z)
+        g = z - z0 + s * (sig - y)
+        if g > 0:
+            hi = z
+        else:
+            lo = z
+        step = g / (1.0 + s * sig * (1.0 - sig))
+        if abs(step) <= tol * (1.0 + abs(z)):
+            return z - step
+        z_new = z - step
+        if not lo < z_new < hi:  # Newton left the bracket (it can cycle): bisect
+            z_new = 0.5 * (lo + hi)
+        if hi - lo <= tol * (1.0 + abs(z)):
+            return z_new
+        z = z_new
+    return z
+
+
+class LogisticNode:
+    """Online L2-penalized logistic regression by sequential Laplace updates.
+
+    See the module docstring for the method and why it was chosen (DOMAINS.md §8.3).
+
+    Parameters
+    ----------
+    size : int
+        Number of coefficients (bias included).
+    l2 : float
+        Prior precision λ_b > 0 (the L2 penalty ``½λ_b‖θ‖²``).
+
+    Attributes
+    ----------
+    coef_ : (size,) array
+        The posterior mode θ.
+    precision_ : (size, size) array
+        The Laplace posterior precision ``H = λ_b I + Σ σ'(z_i*) φ_iφ_iᵀ``.
+    """
+
+    def __init__(self, size: int, l2: float) -> None:
+        self.size = int(size)
+        self.l2 = float(l2)
+        self.coef_ = np.zeros(self.size)
+        self.precision_ = self.l2 * np.eye(self.size)
+
+    def update(self, phi: FloatArray, y: NDArray[np.floating]) -> FloatArray:
+        """Absorb rows ``phi`` ``(n, size)`` with labels ``y`` ``(n,)`` in order; return Δθ."""
+        old = self.coef_.copy()
+        m, h = self.coef_, self.precision_
+        for row, label in zip(phi, np.asarray(y, dtype=np.float64), strict=True):
+            hinv_phi = np.linalg.solve(h, row)
+            z0 = float(row @ m)
+            s = float(row @ hinv_phi)
+            z = laplace_logit_mode(z0, s, float(label))
+            sig = _sigmoid(z)
+            m = m - hinv_phi * (sig - label)
+            h = h + (sig * (1.0 - sig)) * np.outer(row, row)
+        self.coef_, self.precision_ = m, h
+        return self.coef_ - old
+
+
+# -- log-densities (pure, batched) ---------------------------------------------------
+
+
+def gaussian_log_density(y: FloatArray, mean: FloatArray, var: FloatArray | float) -> FloatArray:
+    """``log N(y; mean, var)``, elementwise.
+
+    .. math:: \\log p = -\\tfrac12\\left(\\log(2\\pi\\sigma^2) + (y-\\mu)^2/\\sigma^2\\right)
+    """
+    var = np.asarray(var, dtype=np.float64)
+    return -0.5 * (np.log(2.0 * np.pi * var) + (y - mean) ** 2 / var)
+
+
+def bernoulli_log_pmf(y: FloatArray, logit: FloatArray) -> FloatArray:
+    """``log Bernoulli(y; sigmoid(logit))`` for ``y`` in {0, 1}, stable for large logits.
+
+    .. math:: \\log p = y\\,z - \\log(1 + e^{z})
+    """
+    return y * logit - np.logaddexp(0.0, logit)
+
+
+__all__ = [
+    "GaussianBank",
+    "LogisticNode",
+    "bernoulli_log_pmf",
+    "gaussian_log_density",
+    "laplace_logit_mode",
+    "qr_update",
+    "solve_factor",
+]
