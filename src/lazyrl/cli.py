@@ -1,0 +1,173 @@
+"""The ``lazyrl`` command: list, run, plot, reproduce, bench (DESIGN.md "Architecture").
+
+Bad input — an unknown env, agent or experiment, an unknown option, a count below 1, a
+folder without the run files — prints one line on stderr naming the problem, writes
+nothing and exits with status 2. A run whose cells failed exits with status 1 after
+writing what finished.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from typing import NoReturn
+
+_ENV_SUMMARIES = {
+    "lazyrl/CartCenteringSmall-v0": "cart-centering CC-A, Figure 1 (Δt 0.2 s, world ±1, 50 steps)",
+    "lazyrl/CartCentering-v0": "cart-centering CC-B, Figure 3 (Δt 0.5 s, world ±2, 40 steps)",
+    "lazyrl/CartPole-v0": "cart-pole balancing with a continuous force (500 steps)",
+    "lazyrl/LaneFollowing-v0": "lane following on a curved road, steering (600 steps)",
+    "lazyrl/Tailgating-v0": "car following: a safe gap at the highest speed (1200 steps)",
+}
+
+
+class _BadInput(Exception):
+    """An argument error: one line on stderr, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise _BadInput(message)
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _parser() -> _Parser:
+    p = _Parser(prog="lazyrl", description="Sample-efficient RL in continuous domains.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub.add_parser("list", help="list envs, agents and experiments")
+
+    run = sub.add_parser("run", help="run an experiment into a run folder")
+    run.add_argument("experiment", help="a registered experiment name or a JSON config file")
+    run.add_argument("--seeds", type=_positive, help="number of seeds (0 .. N-1)")
+    run.add_argument("--trials", type=_positive, help="trials per run")
+    run.add_argument("--jobs", type=_positive, help="parallel worker processes")
+    run.add_argument("--out", help="the run folder (default runs/<name>-<timestamp>)")
+    run.add_argument("--quick", action="store_true", help="the experiment's quick mode")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--env", action="append", metavar="ENV", help="only this env (repeatable)")
+    run.add_argument(
+        "--agent", action="append", metavar="AGENT", help="only this agent label (repeatable)"
+    )
+
+    plot = sub.add_parser("plot", help="redraw a run folder's plots from its files")
+    plot.add_argument("run_dir")
+
+    rep = sub.add_parser("reproduce", help="run the paper's experiments and write report.md")
+    rep.add_argument("--quick", action="store_true", help="fewer seeds and trials")
+    rep.add_argument("--out", help="output folder (default results/reproduce-<timestamp>)")
+    rep.add_argument("--jobs", type=_positive, help="parallel worker processes")
+    rep.add_argument("--quiet", action="store_true", help="no progress bars")
+
+    bench = sub.add_parser("bench", help="run a benchmark and write its JSON")
+    bench.add_argument("name")
+    bench.add_argument("--out", help="the JSON file (default bench-<name>.json)")
+    bench.add_argument("--quick", action="store_true", help="a smaller benchmark")
+    return p
+
+
+def _cmd_list() -> int:
+    import lazyrl
+    from lazyrl.agents.registry import agent_spec
+    from lazyrl.experiments.catalog import get_experiment, list_experiments, paper_experiments
+
+    print("envs:")
+    for env_id in lazyrl.ENV_IDS:
+        print(f"  {env_id:30s} {_ENV_SUMMARIES.get(env_id, '')}")
+    print("agents:")
+    for name in lazyrl.list_agents():
+        print(f"  {name:30s} {agent_spec(name).summary}")
+    print("experiments:")
+    paper = set(paper_experiments())
+    for name in list_experiments():
+        text = get_experiment(name).description.split(". ")[0].rstrip(".")
+        tag = " [reproduce]" if name in paper else ""
+        print(f"  {name:30s} {text}{tag}")
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from lazyrl.experiments.runner import load_experiment, run_experiment
+
+    config = load_experiment(args.experiment)
+    if args.env or args.agent:
+        config = config.select(envs=args.env, agents=args.agent)
+    path = run_experiment(
+        config,
+        out=args.out,
+        seeds=args.seeds,
+        trials=args.trials,
+        jobs=args.jobs,
+        quick=args.quick,
+        progress=False if args.quiet else None,
+    )
+    print(f"results in {path}")
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from lazyrl.experiments.plots import plot_run
+
+    for p in plot_run(args.run_dir):
+        print(f"wrote {p}")
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from lazyrl.experiments.report import reproduce
+
+    progress = False if args.quiet else None
+    path = reproduce(out=args.out, quick=args.quick, jobs=args.jobs, progress=progress)
+    print(f"report in {path}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from lazyrl.bench import run_benchmark
+
+    path = run_benchmark(args.name, out=args.out, quick=args.quick)
+    print(f"wrote {path}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``lazyrl`` command line; return the exit status (0 ok, 1 failed, 2 bad input).
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments after ``lazyrl`` (default ``sys.argv[1:]``).
+    """
+    from lazyrl.experiments.runner import RunFailedError
+
+    try:
+        args = _parser().parse_args(list(argv) if argv is not None else None)
+        commands = {
+            "list": lambda: _cmd_list(),
+            "run": lambda: _cmd_run(args),
+            "plot": lambda: _cmd_plot(args),
+            "reproduce": lambda: _cmd_reproduce(args),
+            "bench": lambda: _cmd_bench(args),
+        }
+        return commands[args.command]()
+    except SystemExit as exc:  # --help and --version exit through argparse
+        return exc.code if isinstance(exc.code, int) else 0
+    except (_BadInput, ValueError, TypeError) as exc:
+        print(f"lazyrl: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except RunFailedError as exc:
+        print(f"lazyrl: {_one_line(exc)}", file=sys.stderr)
+        return 1
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())

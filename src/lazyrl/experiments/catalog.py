@@ -1,0 +1,287 @@
+"""The experiment registry and the first experiment, ``references``.
+
+An experiment is registered under its name as a config, a factory or a
+``"module:function"`` string (imported only when asked for). Experiments registered with
+``paper=True`` are the ones ``lazyrl reproduce`` runs, in registration order; a later
+issue adds one with a single line at the bottom of this module::
+
+    register_experiment("figure1", "lazyrl.experiments.figure1:config", paper=True)
+
+``references`` runs every reference controller and ``random`` on all five domains
+(DOMAINS.md §8.4, §8.17): it checks the envs, the controllers and the runner end to end,
+and gives the top (reference) and the bottom (random, zero action) of every score.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lazyrl.experiments.config import (
+    AgentConfig,
+    EnvConfig,
+    EvalConfig,
+    ExperimentConfig,
+    QuickConfig,
+    ReferenceConfig,
+)
+from lazyrl.experiments.results import Analysis, fmt, load_run, markdown_table
+
+ExperimentSource = ExperimentConfig | Callable[[], ExperimentConfig] | str
+
+
+@dataclass(frozen=True)
+class _Entry:
+    name: str
+    source: ExperimentSource
+    paper: bool
+
+
+_EXPERIMENTS: dict[str, _Entry] = {}
+
+
+def register_experiment(name: str, source: ExperimentSource, *, paper: bool = False) -> None:
+    """Register an experiment under ``name`` (replacing any earlier one).
+
+    Parameters
+    ----------
+    name : str
+        The name given to ``lazyrl run`` and :func:`get_experiment`; it must equal the
+        config's ``name``.
+    source : ExperimentConfig, callable or str
+        The config, a function returning it, or ``"module:function"`` naming one.
+    paper : bool
+        ``True`` puts it in ``lazyrl reproduce`` (the paper's experiments).
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"experiment name must be a non-empty string, got {name!r}")
+    if isinstance(source, str) and ":" not in source:
+        raise ValueError(f"source must be 'module:function', got {source!r}")
+    _EXPERIMENTS[name] = _Entry(name, source, paper)
+
+
+def list_experiments() -> list[str]:
+    """Names of every registered experiment, in registration order."""
+    return list(_EXPERIMENTS)
+
+
+def paper_experiments() -> list[str]:
+    """The experiments ``lazyrl reproduce`` runs, in registration order."""
+    return [e.name for e in _EXPERIMENTS.values() if e.paper]
+
+
+def get_experiment(name: str) -> ExperimentConfig:
+    """The config of the experiment registered as ``name``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name (the message lists the known ones).
+    """
+    entry = _EXPERIMENTS.get(name)
+    if entry is None:
+        raise ValueError(
+            f"unknown experiment {name!r}; known experiments: {', '.join(list_experiments())}"
+        )
+    source = entry.source
+    if isinstance(source, str):
+        module, _, attr = source.partition(":")
+        source = getattr(importlib.import_module(module), attr)
+    config = source if isinstance(source, ExperimentConfig) else source()
+    if not isinstance(config, ExperimentConfig) or config.name != name:
+        raise ValueError(f"experiment {name!r} resolved to {config!r}, not a config named {name!r}")
+    return config
+
+
+# -- the references experiment ---------------------------------------------------------
+
+CC_A_LQR_COST = 1.5177
+"""CC-A's undiscounted LQR return from (p₀, 0) is −1.5177·p₀² (DOMAINS.md §8.4)."""
+CC_B_LQR_COST = 1.6861
+"""CC-B's undiscounted LQR return from (p₀, 0) is −1.6861·p₀² (DOMAINS.md §8.4)."""
+REFERENCE_AGENTS = ("lqr", "idm", "time-gap")
+"""The non-learning controllers; none may fail (DOMAINS.md §8.17)."""
+
+
+def figure1_starts() -> list[tuple[float, float]]:
+    """Figure 1's start schedule: 20 trials at ±1, 10 at ±0.5, 10 at ±0.25, 10 at ±0.125.
+
+    The sign alternates trial by trial, starting with + (DOMAINS.md §1.3); the velocity
+    is 0. Cycled by :class:`~lazyrl.experiments.wrappers.StartSchedule` it repeats after
+    50 trials, as in the paper's caption.
+    """
+    out: list[tuple[float, float]] = []
+    for p0, n in ((1.0, 20), (0.5, 10), (0.25, 10), (0.125, 10)):
+        out.extend(((p0 if i % 2 == 0 else -p0), 0.0) for i in range(n))
+    return out
+
+
+def references_config() -> ExperimentConfig:
+    """Every reference agent and ``random`` on the five domains (5 seeds × 5 trials)."""
+    lqr = ReferenceConfig("lqr")
+    cc_a, cc_b = "CartCenteringSmall-v0", "CartCentering-v0"
+    envs = (
+        EnvConfig(
+            "lazyrl/CartCenteringSmall-v0",
+            start_states=tuple(figure1_starts()),
+            evaluation=EvalConfig(
+                starts=((1.0, 0.0), (-1.0, 0.0), (0.5, 0.0), (-0.5, 0.0)), reference=lqr
+            ),
+        ),
+        EnvConfig(
+            "lazyrl/CartCentering-v0",
+            evaluation=EvalConfig(
+                starts=tuple((p, 0.0) for p in (1.5, -1.5, 1.0, -1.0, 0.5, -0.5)), reference=lqr
+            ),
+        ),
+        EnvConfig("lazyrl/CartPole-v0", evaluation=EvalConfig(reference=lqr)),
+        EnvConfig("lazyrl/LaneFollowing-v0", evaluation=EvalConfig(reference=lqr)),
+        EnvConfig("lazyrl/Tailgating-v0", evaluation=EvalConfig(reference=ReferenceConfig("idm"))),
+    )
+    agents = (
+        AgentConfig("lqr", "lqr", envs=(cc_a, cc_b, "CartPole-v0", "LaneFollowing-v0")),
+        AgentConfig("idm", "idm", envs=("Tailgating-v0",)),
+        AgentConfig("time-gap", "time-gap", envs=("Tailgating-v0",)),
+        AgentConfig("random", "random"),
+    )
+    return ExperimentConfig(
+        name="references",
+        description=(
+            "Every reference controller and random actions on all five domains. "
+            "LQR runs on cart-centering A and B, cart-pole and lane following, IDM and the "
+            "constant-time-gap law on tailgating; a greedy evaluation follows the last trial. "
+            "It fixes the top (reference, score 1) and bottom (zero action, score 0) of the "
+            "normalized score and checks that no reference controller fails (DOMAINS.md §8.4, "
+            "§8.17). "
+            "CC-A follows Figure 1's start schedule."
+        ),
+        envs=envs,
+        agents=agents,
+        trials=5,
+        seeds=5,
+        eval_every=5,
+        last_trials=5,
+        quick=QuickConfig(seeds=2, trials=2),
+        analysis="lazyrl.experiments.catalog:analyze_references",
+    )
+
+
+def _claim(claim: str, source: str, expected: Any, measured: Any, holds: bool | None) -> dict:
+    return {
+        "claim": claim,
+        "source": source,
+        "expected": expected,
+        "measured": measured,
+        "holds": holds,
+    }
+
+
+def analyze_references(run_dir: Path) -> Analysis:
+    """The ``references`` tables and claims, from the run folder's files.
+
+    Returns
+    -------
+    Analysis
+        Claims: no reference controller fails (§8.17); CC-A's LQR return per trial is
+        −1.5177·p₀² from each scheduled start and CC-B's LQR evaluation return is
+        −1.6861·mean(p₀²) (§8.4, within 1 %); ``random`` earns less than the reference on
+        every env. Markdown: a table per env and agent (mean return ± std over seeds,
+        failures, event totals, final normalized eval score).
+    """
+    run = load_run(run_dir)
+    envs = run.summary.get("envs", {})
+    table, claims = [], []
+    for env_label, block in envs.items():
+        for agent_label, s in block.get("agents", {}).items():
+            r = s["return_all"]
+            score = (s.get("eval_score_final") or {}).get("mean")
+            events = ", ".join(f"{k}: {v}" for k, v in s.get("events", {}).items()) or "–"
+            table.append(
+                {
+                    "env": env_label,
+                    "agent": agent_label,
+                    "return (mean ± std over seeds)": f"{fmt(r['mean'])} ± {fmt(r['std'])}",
+                    "seeds": r["n"],
+                    "failures": s["failures"],
+                    "events": events,
+                    "eval score": score,
+                }
+            )
+            if s.get("agent") in REFERENCE_AGENTS:
+                claims.append(
+                    _claim(
+                        f"{agent_label} never fails on {env_label}",
+                        "DOMAINS.md §8.17",
+                        0,
+                        s["failures"],
+                        s["failures"] == 0,
+                    )
+                )
+        ref_means = [
+            s["return_all"]["mean"]
+            for s in block.get("agents", {}).values()
+            if s.get("agent") in REFERENCE_AGENTS and s["return_all"]["mean"] is not None
+        ]
+        rnd = block.get("agents", {}).get("random", {}).get("return_all", {}).get("mean")
+        if ref_means and rnd is not None:
+            claims.append(
+                _claim(
+                    f"random earns less than the reference on {env_label}",
+                    "sanity",
+                    f"< {fmt(min(ref_means))}",
+                    rnd,
+                    rnd < min(ref_means),
+                )
+            )
+    claims.extend(_lqr_claims(run))
+    md = "#### Returns per env and agent\n\n" + markdown_table(table)
+    return Analysis(claims, md)
+
+
+def _lqr_claims(run: Any) -> list[dict[str, Any]]:
+    out = []
+    envs = {e["label"]: e for e in run.config.get("envs", [])}
+    cc_a = envs.get("CartCenteringSmall-v0")
+    if cc_a and cc_a.get("start_states") and not cc_a.get("kwargs"):
+        starts = cc_a["start_states"]
+        rows = [r for r in run.rows if r["env"] == cc_a["label"] and r["agent"] == "lqr"]
+        if rows:
+            expected = np.array(
+                [-CC_A_LQR_COST * starts[(r["trial"] - 1) % len(starts)][0] ** 2 for r in rows]
+            )
+            measured = np.array([r["return"] for r in rows], dtype=float)
+            err = float(np.max(np.abs(measured / expected - 1.0)))
+            out.append(
+                _claim(
+                    "CC-A LQR return per trial is −1.5177·p₀² from each scheduled start",
+                    "DOMAINS.md §8.4",
+                    f"{fmt(float(np.mean(expected)))} (mean)",
+                    f"{fmt(float(np.mean(measured)))} (max rel. error {err:.2%})",
+                    err < 0.01,
+                )
+            )
+    cc_b = envs.get("CartCentering-v0")
+    ev = (run.summary.get("envs", {}).get("CartCentering-v0") or {}).get("eval") or {}
+    if cc_b and not cc_b.get("kwargs") and ev.get("r_ref") is not None:
+        starts = (cc_b.get("evaluation") or {}).get("starts") or []
+        if starts:
+            expected_b = -CC_B_LQR_COST * float(np.mean([s[0] ** 2 for s in starts]))
+            rel = abs(ev["r_ref"] / expected_b - 1.0)
+            out.append(
+                _claim(
+                    "CC-B LQR eval return is −1.6861·mean(p₀²) over the eval starts",
+                    "DOMAINS.md §8.4",
+                    expected_b,
+                    f"{fmt(ev['r_ref'])} (rel. error {rel:.2%})",
+                    rel < 0.01,
+                )
+            )
+    return out
+
+
+register_experiment("references", references_config, paper=True)

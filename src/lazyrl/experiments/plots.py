@@ -1,0 +1,157 @@
+"""Learning curves drawn from a run folder's files alone (STYLE.md 20).
+
+``plot_run`` reads ``config.json``, ``trials.csv`` and ``summary.json`` — never the
+runner's objects — so any run folder can be re-plotted later, on another machine. Curves
+show the mean reward per trial (the undiscounted return, DOMAINS.md §8.4) over seeds
+with a 95% band (§8.15) per agent, and the reference agents as dashed lines (the paper's
+"optimal policy" line of Figure 1). Rendering uses matplotlib's Agg canvas directly (no
+screen and no global backend change).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
+
+from lazyrl.experiments.results import RunFiles, band, load_run, matrix
+
+EVAL_PLOT = "eval_score.png"
+
+
+def returns_plot_name(env_label: str) -> str:
+    """File name of the reward-per-trial plot of one env."""
+    return f"returns_{env_label}.png"
+
+
+def _env_agents(config: dict[str, Any], env_label: str) -> list[str]:
+    return [
+        a["label"]
+        for a in config.get("agents", [])
+        if a.get("envs") is None or env_label in a["envs"]
+    ]
+
+
+def _curve(ax: Axes, values: np.ndarray, label: str, points: bool = False) -> None:
+    """Mean over seeds with its 95% band (``points``: sparse points with error bars)."""
+    mean, low, high = band(values)
+    trials = np.arange(1, values.shape[1] + 1)
+    ok = np.isfinite(mean)
+    name = f"{label} (n={values.shape[0]})"
+    if points:
+        err = np.vstack([mean[ok] - low[ok], high[ok] - mean[ok]])
+        ax.errorbar(trials[ok], mean[ok], yerr=err, marker="o", capsize=3, label=name)
+        return
+    (line,) = ax.plot(trials[ok], mean[ok], label=name)
+    if values.shape[0] > 1:
+        ax.fill_between(trials[ok], low[ok], high[ok], alpha=0.2, color=line.get_color())
+
+
+def _plot_env(run: RunFiles, env: dict[str, Any]) -> Path:
+    label = env["label"]
+    fig = Figure(figsize=(7.0, 4.2), layout="constrained")
+    ax = fig.add_subplot()
+    for agent in _env_agents(run.config, label):
+        _, values = matrix(run.rows, label, agent, "return")
+        if values.size:
+            _curve(ax, values, agent)
+    lines = run.summary.get("envs", {}).get(label, {}).get("reference_lines", {})
+    for ref_label, line in lines.items():
+        per_trial = np.array(
+            [np.nan if v is None else v for v in line.get("return_per_trial", [])], dtype=float
+        )
+        if per_trial.size:
+            ax.plot(
+                np.arange(1, per_trial.size + 1),
+                per_trial,
+                linestyle="--",
+                color="black",
+                alpha=0.7,
+                label=f"{ref_label} (reference)",
+            )
+    ax.set_xlabel("trial")
+    ax.set_ylabel("reward per trial")
+    env_id = env.get("id", "")
+    ax.set_title(
+        f"{run.config.get('name', '')}: {label}" + (f" ({env_id})" if env_id != label else "")
+    )
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.grid(alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize="small")
+    path = run.path / returns_plot_name(label)
+    fig.savefig(path, dpi=100)
+    return path
+
+
+def _eval_column(run: RunFiles, env_label: str) -> str | None:
+    """``eval_score`` where the env has a reference, else ``eval_return``, else None."""
+    mine = [r for r in run.rows if r["env"] == env_label]
+    for column in ("eval_score", "eval_return"):
+        if any(r.get(column) is not None for r in mine):
+            return column
+    return None
+
+
+def _plot_eval(run: RunFiles, envs: Sequence[dict[str, Any]]) -> Path | None:
+    with_eval = [(e, c) for e in envs if (c := _eval_column(run, e["label"])) is not None]
+    if not with_eval:
+        return None
+    ncols = min(3, len(with_eval))
+    nrows = -(-len(with_eval) // ncols)
+    fig = Figure(figsize=(5.0 * ncols, 3.8 * nrows), layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    for ax in axes[len(with_eval) :]:
+        ax.set_visible(False)
+    for ax, (env, column) in zip(axes, with_eval, strict=False):
+        at: set[int] = set()
+        for agent in _env_agents(run.config, env["label"]):
+            _, values = matrix(run.rows, env["label"], agent, column)
+            if values.size and np.isfinite(values).any():
+                _curve(ax, values, agent, points=True)
+                at |= {int(t) + 1 for t in np.flatnonzero(np.isfinite(values).any(axis=0))}
+        if len(at) <= 12:
+            ax.set_xticks(sorted(at))
+        else:
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        if column == "eval_score":
+            ax.axhline(1.0, linestyle="--", color="black", alpha=0.5, label="reference")
+            ax.axhline(0.0, linestyle=":", color="gray", alpha=0.5, label="zero action")
+            ax.set_ylabel("normalized eval score")
+        else:
+            ax.set_ylabel("mean eval return")
+        ax.set_title(env["label"])
+        ax.set_xlabel("trial")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="small")
+    path = run.path / EVAL_PLOT
+    fig.savefig(path, dpi=100)
+    return path
+
+
+def plot_run(run_dir: str | os.PathLike[str]) -> list[Path]:
+    """Draw a run folder's plots from its files and return their paths.
+
+    One ``returns_<env>.png`` per env (reward per trial: mean and 95% band over seeds per
+    agent, reference agents as dashed lines), plus ``eval_score.png`` (the normalized
+    greedy-evaluation score, or the mean eval return when no reference was set) when
+    evaluation ran.
+
+    Raises
+    ------
+    ValueError
+        If ``run_dir`` lacks a run file (the message names it).
+    """
+    run = load_run(run_dir)
+    envs = run.config.get("envs", [])
+    paths = [_plot_env(run, e) for e in envs]
+    eval_path = _plot_eval(run, envs)
+    if eval_path is not None:
+        paths.append(eval_path)
+    return paths

@@ -1,0 +1,548 @@
+"""Run an experiment: every (env, agent, seed) cell in parallel, into a run folder.
+
+DESIGN.md "Experiments and results": the runner runs seeds × agents through joblib (loky
+processes, one BLAS thread each so that results do not depend on ``jobs``), shows a
+progress bar, and writes ``config.json``, ``trials.csv``, ``summary.json`` and PNG plots.
+Cells are named ``{env}__{agent}__{seed}`` (STYLE.md 12). A cell that fails does not
+lose the others: what finished is written and the failures are reported.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import json
+import os
+import sys
+import time
+import traceback
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from lazyrl.agents.registry import AgentSpec, _check_params, agent_spec, make_agent, register_agent
+from lazyrl.experiments import results as res
+from lazyrl.experiments.config import EnvConfig, EvalConfig, ExperimentConfig
+from lazyrl.experiments.evaluation import evaluate, normalized_score, zero_action_return
+from lazyrl.experiments.wrappers import StartSchedule
+
+ERRORS_FILE = "errors.txt"
+ANALYSIS_FILE = "analysis.md"
+
+
+class RunFailedError(RuntimeError):
+    """Some cells of a run failed; the run folder holds everything that finished.
+
+    Attributes
+    ----------
+    run_dir : Path
+    failures : list of dict
+        ``{"run", "kind", "error"}`` per failed cell (the tracebacks are in ``errors.txt``).
+    """
+
+    def __init__(self, run_dir: Path, failures: list[dict[str, Any]]) -> None:
+        self.run_dir = run_dir
+        self.failures = failures
+        names = ", ".join(f["run"] for f in failures[:5]) + (" ..." if len(failures) > 5 else "")
+        super().__init__(
+            f"{len(failures)} run(s) failed ({names}): {failures[0]['error']}; "
+            f"partial results and tracebacks in {run_dir}"
+        )
+
+
+@dataclass(frozen=True)
+class _Task:
+    """One unit of parallel work: a learning cell, a reference line or an eval baseline."""
+
+    kind: str  # "cell" | "line" | "baseline"
+    name: str
+    env_label: str
+    env_spec: gym.envs.registration.EnvSpec
+    env_kwargs: dict[str, Any]
+    start_states: tuple[tuple[float, ...], ...] | None
+    trials: int
+    label: str = ""
+    spec: AgentSpec | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+    seed: int = 0
+    evaluation: EvalConfig | None = None
+    eval_every: int | None = None
+
+
+@dataclass
+class _Result:
+    task: _Task
+    records: list[dict[str, Any]] = field(default_factory=list)
+    events: tuple[str, ...] = ()
+    baseline: dict[str, Any] = field(default_factory=dict)
+    wall_s: float = 0.0
+    error: str | None = None
+    trace: str | None = None
+
+
+# -- the worker side ---------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _one_blas_thread() -> Iterator[None]:
+    # loky workers get OMP/OPENBLAS/MKL_NUM_THREADS=1 before they start (see _dispatch);
+    # in-process cells (jobs=1) use threadpoolctl where it is installed.
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        yield
+        return
+    with threadpool_limits(limits=1):
+        yield
+
+
+def _make_env(task: _Task, schedule: bool) -> gym.Env[Any, Any]:
+    env = gym.make(task.env_spec, **task.env_kwargs)
+    if schedule and task.start_states is not None:
+        env = StartSchedule(env, task.start_states)
+    return env
+
+
+def _make(task: _Task, spec: AgentSpec, env: gym.Env[Any, Any], params: dict[str, Any]) -> Any:
+    # The parent's registry may hold agents registered at run time (tests, notebooks):
+    # a fresh worker process knows only the built-ins, so the spec travels with the task.
+    register_agent(spec.name, spec.factory, spec.summary, learns=spec.learns)
+    return make_agent(spec.name, env, seed=task.seed, **params)
+
+
+def _eval_points(trials: int, every: int | None) -> list[int]:
+    if every is None:
+        return [trials]
+    points = list(range(every, trials + 1, every))
+    return points if points and points[-1] == trials else [*points, trials]
+
+
+def _run_cell(task: _Task, out: _Result) -> None:
+    assert task.spec is not None
+    env = _make_env(task, schedule=True)
+    out.events = tuple(getattr(env.unwrapped, "events", ()))
+    agent = _make(task, task.spec, env, task.params)
+    ev = task.evaluation if task.kind == "cell" and task.eval_every else None
+    eval_env = gym.make(task.env_spec, **task.env_kwargs) if ev is not None else None
+    done = 0
+    for point in _eval_points(task.trials, task.eval_every if ev is not None else None):
+        before = len(out.records)
+        agent.learn(env, trials=point - done, callback=lambda r: out.records.append(dict(r)))
+        if len(out.records) == before and len(agent.history_) >= point - done:
+            # an agent whose learn ignores callbacks: take its history
+            out.records.extend(dict(r) for r in agent.history_[-(point - done) :])
+        done = point
+        if ev is not None and eval_env is not None:
+            returns = evaluate(agent, eval_env, starts=ev.starts, seeds=ev.seeds)
+            out.records[-1]["eval_return"] = float(np.mean(returns))
+    env.close()
+
+
+def _run_baseline(task: _Task, out: _Result) -> None:
+    ev = task.evaluation
+    assert ev is not None
+    env = gym.make(task.env_spec, **task.env_kwargs)
+    zero = zero_action_return(env, starts=ev.starts, seeds=ev.seeds)
+    out.baseline = {"episodes": ev.episodes, "r_zero": float(np.mean(zero)), "zero_returns": zero}
+    if ev.reference is not None:
+        if task.spec is None:
+            raise ValueError(f"task {task.name} has no reference agent")
+        ref_agent = _make(task, task.spec, env, dict(ev.reference.params))
+        ref = evaluate(ref_agent, env, starts=ev.starts, seeds=ev.seeds)
+        out.baseline.update(
+            reference=ev.reference.label, r_ref=float(np.mean(ref)), ref_returns=ref
+        )
+    env.close()
+
+
+def _execute(task: _Task) -> _Result:
+    """Run one task in this process; never raises (failures come back as ``error``)."""
+    out = _Result(task)
+    start = time.perf_counter()
+    try:
+        with _one_blas_thread():
+            if task.kind == "baseline":
+                _run_baseline(task, out)
+            else:
+                _run_cell(task, out)
+    except Exception as exc:
+        out.error = f"{type(exc).__name__}: {exc}"
+        out.trace = traceback.format_exc()
+    out.wall_s = time.perf_counter() - start
+    return out
+
+
+# -- the parent side ---------------------------------------------------------------
+
+
+def load_experiment(name_or_config: str | os.PathLike[str] | ExperimentConfig) -> ExperimentConfig:
+    """A config from a registered name, a ``.json`` file (an experiment or a run's
+    ``config.json``), or a config itself."""
+    if isinstance(name_or_config, ExperimentConfig):
+        return name_or_config
+    text = os.fspath(name_or_config)
+    if text.endswith(".json"):
+        path = Path(text)
+        if not path.is_file():
+            raise ValueError(f"experiment file {text!r} does not exist")
+        data = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(data, dict):
+            raise ValueError(f"experiment file {text!r} must hold a JSON object")
+        return ExperimentConfig.from_dict(data.get("config", data))
+    from lazyrl.experiments.catalog import get_experiment
+
+    return get_experiment(text)
+
+
+def _check_jobs(jobs: int | None) -> int:
+    if jobs is None:
+        return max(1, os.cpu_count() or 1)
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"jobs must be a positive integer, got {jobs!r}")
+    return jobs
+
+
+def _preflight_env(e: EnvConfig) -> gym.envs.registration.EnvSpec:
+    spec = gym.spec(e.id)
+    try:
+        env = gym.make(spec, **e.kwargs)
+    except Exception as exc:
+        raise ValueError(
+            f"env {e.label!r} ({e.id}) cannot be made with {e.kwargs}: {type(exc).__name__}: {exc}"
+        ) from exc
+    try:
+        # only lazyrl envs declare their state; others take what their reset accepts
+        size = len(getattr(env.unwrapped, "state_names", ()))
+        starts = [("start_states", e.start_states)]
+        if e.evaluation is not None:
+            starts.append(("evaluation starts", e.evaluation.starts))
+        for what, states in starts:
+            if size and states is not None and len(states[0]) != size:
+                raise ValueError(
+                    f"{what} of env {e.label!r} have {len(states[0])} value(s); "
+                    f"its state has {size}"
+                )
+    finally:
+        env.close()
+    return spec
+
+
+def _preflight_agent(env_cfg: EnvConfig, spec: Any, name: str, label: str, params: dict) -> None:
+    try:
+        factory = agent_spec(name).load()
+        _check_params(name, factory, params)
+        env = gym.make(spec, **env_cfg.kwargs)
+        try:
+            make_agent(name, env, seed=0, **params)
+        finally:
+            env.close()
+    except Exception as exc:
+        raise ValueError(
+            f"agent {label!r} ({name}) cannot be built on env {env_cfg.label!r}: "
+            f"{type(exc).__name__}: {exc}"
+        ) from exc
+
+
+def _tasks(cfg: ExperimentConfig, specs: dict[str, Any]) -> list[_Task]:
+    tasks: list[_Task] = []
+    for e in cfg.envs:
+        lab = str(e.label)
+        base = _Task(
+            "cell", "", lab, specs[lab], dict(e.kwargs), e.start_states, cfg.trials_for(lab)
+        )
+        ev = (e.evaluation or EvalConfig()) if cfg.eval_every else None
+        if ev is not None:
+            ref = agent_spec(ev.reference.agent) if ev.reference is not None else None
+            tasks.append(
+                replace(
+                    base, kind="baseline", name=f"{lab}__eval-baseline", spec=ref, evaluation=ev
+                )
+            )
+        for a in cfg.agents_for(lab):
+            tasks += [
+                replace(
+                    base,
+                    name=f"{lab}__{a.label}__{seed}",
+                    label=a.label,
+                    seed=seed,
+                    spec=agent_spec(a.agent),
+                    params=dict(a.params),
+                    evaluation=ev,
+                    eval_every=cfg.eval_every,
+                )
+                for seed in cfg.seed_list
+            ]
+        for r in e.reference_lines:
+            tasks += [
+                replace(
+                    base,
+                    kind="line",
+                    name=f"{lab}__ref-{r.label}__{seed}",
+                    seed=seed,
+                    label=str(r.label),
+                    spec=agent_spec(r.agent),
+                    params=dict(r.params),
+                )
+                for seed in cfg.seed_list
+            ]
+    return tasks
+
+
+def _dispatch(tasks: list[_Task], jobs: int, progress: bool, desc: str) -> list[_Result]:
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=len(tasks), desc=desc, unit="run", disable=not progress, file=sys.stderr)
+    done: list[_Result] = []
+
+    def collect(r: _Result) -> None:
+        done.append(r)
+        bar.update()
+        if r.error and progress:  # a live notice; the final report repeats it
+            bar.write(f"failed: {r.task.name}: {r.error}", file=sys.stderr)
+
+    try:
+        if jobs == 1 or len(tasks) == 1:
+            for t in tasks:
+                collect(_execute(t))
+        else:
+            from joblib import Parallel, delayed, parallel_config
+
+            with parallel_config(backend="loky", inner_max_num_threads=1):
+                par = Parallel(n_jobs=min(jobs, len(tasks)), return_as="generator_unordered")
+                for r in par(delayed(_execute)(t) for t in tasks):
+                    collect(r)
+    except Exception as exc:  # a worker died (killed, out of memory): keep what finished
+        finished = {r.task.name for r in done}
+        for t in tasks:
+            if t.name not in finished:
+                done.append(
+                    _Result(
+                        t,
+                        error=f"worker lost: {type(exc).__name__}: {exc}",
+                        trace=traceback.format_exc(),
+                    )
+                )
+    finally:
+        bar.close()
+    return done
+
+
+def _out_dir(cfg: ExperimentConfig, out: str | os.PathLike[str] | None) -> Path:
+    if out is not None:
+        path = Path(out)
+        if path.exists() and not path.is_dir():
+            raise ValueError(f"out {str(path)!r} exists and is not a folder")
+        taken = [f for f in res.RUN_FILES if (path / f).exists()]
+        if taken:
+            raise ValueError(f"out {str(path)!r} already holds a run ({', '.join(taken)})")
+        return path
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    path, k = Path("runs") / f"{cfg.name}-{stamp}", 1
+    while path.exists():
+        k += 1
+        path = Path("runs") / f"{cfg.name}-{stamp}-{k}"
+    return path
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A validated run, ready to start (:func:`prepare`)."""
+
+    config: ExperimentConfig
+    """The resolved experiment (quick mode and overrides applied)."""
+    run_dir: Path
+    """The run folder it will write (not created yet)."""
+    jobs: int
+    """Worker processes."""
+    tasks: tuple[_Task, ...]
+    """The cells, reference lines and evaluation baselines, in file order."""
+    quick_means: str | None
+    """What quick mode changed, against the full experiment (``None`` for a full run)."""
+
+
+def prepare(
+    name_or_config: str | os.PathLike[str] | ExperimentConfig,
+    out: str | os.PathLike[str] | None = None,
+    seeds: int | None = None,
+    trials: int | None = None,
+    jobs: int | None = None,
+    quick: bool = False,
+) -> Plan:
+    """Validate everything a run needs, writing nothing (the CLI calls it first).
+
+    Raises
+    ------
+    ValueError
+        On an unknown experiment, env or agent, an out-of-range count, an env that
+        cannot be made with its kwargs, an agent that cannot be built on its env, or an
+        ``out`` folder that already holds a run.
+    """
+    full = load_experiment(name_or_config)
+    cfg = full.resolve(seeds=seeds, trials=trials, quick=quick)
+    n_jobs = _check_jobs(jobs)
+    specs = {str(e.label): _preflight_env(e) for e in cfg.envs}
+    for e in cfg.envs:
+        lab = str(e.label)
+        for a in cfg.agents_for(lab):
+            _preflight_agent(e, specs[lab], a.agent, a.label, dict(a.params))
+        refs = list(e.reference_lines)
+        if cfg.eval_every and e.evaluation is not None and e.evaluation.reference is not None:
+            refs.append(e.evaluation.reference)
+        for r in refs:
+            _preflight_agent(e, specs[lab], r.agent, str(r.label), dict(r.params))
+    quick_means = full.describe_quick() if quick else None
+    return Plan(cfg, _out_dir(cfg, out), n_jobs, tuple(_tasks(cfg, specs)), quick_means)
+
+
+def run_experiment(
+    name_or_config: str | os.PathLike[str] | ExperimentConfig,
+    out: str | os.PathLike[str] | None = None,
+    seeds: int | None = None,
+    trials: int | None = None,
+    jobs: int | None = None,
+    quick: bool = False,
+    *,
+    progress: bool | None = None,
+    strict: bool = True,
+) -> Path:
+    """Run an experiment and write its run folder.
+
+    Parameters
+    ----------
+    name_or_config : str, path or ExperimentConfig
+        A registered experiment name (:func:`lazyrl.experiments.list_experiments`), a
+        JSON file (an experiment dict, or a run's ``config.json``), or a config.
+    out : path, optional
+        The run folder; default ``runs/<name>-<timestamp>``. It must not hold a run.
+    seeds, trials : int, optional
+        Override the number of seeds (then ``0 .. seeds − 1``) and trials per run.
+    jobs : int, optional
+        Parallel worker processes (default: the CPU count). Results do not depend on it.
+    quick : bool
+        Apply the experiment's quick overrides (fewer seeds and trials) first.
+    progress : bool, optional
+        Show a progress bar; default only when stderr is a terminal.
+    strict : bool
+        Raise :class:`RunFailedError` after writing when a cell failed (else only warn).
+
+    Returns
+    -------
+    Path
+        The run folder: ``config.json``, ``trials.csv``, ``summary.json``, PNG plots and,
+        with an analysis hook, ``analysis.md`` (``errors.txt`` when cells failed).
+
+    Raises
+    ------
+    ValueError
+        On invalid input (see :func:`prepare`); nothing is written then.
+    RunFailedError
+        When ``strict`` and a cell failed (after everything that finished is written).
+    """
+    plan = prepare(name_or_config, out, seeds, trials, jobs, quick)
+    cfg, run_dir, tasks = plan.config, plan.run_dir, list(plan.tasks)
+    show = sys.stderr.isatty() if progress is None else progress
+    started = _dt.datetime.now().astimezone()
+    t0 = time.perf_counter()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    from lazyrl import __version__
+
+    meta = {
+        "config": cfg.to_dict(),
+        "run": {
+            "quick": bool(quick),
+            "quick_means": plan.quick_means,
+            "seeds": list(cfg.seed_list),
+            "jobs": plan.jobs,
+            "lazyrl": __version__,
+            "started": started.isoformat(timespec="seconds"),
+        },
+    }
+    res.write_json(run_dir / res.CONFIG_FILE, meta)
+    results = _dispatch(tasks, plan.jobs, show, cfg.name)
+    failures = _write_results(cfg, run_dir, tasks, results, time.perf_counter() - t0)
+    if failures:
+        err = RunFailedError(run_dir, failures)
+        if strict:
+            raise err
+        import warnings
+
+        warnings.warn(str(err), RuntimeWarning, stacklevel=2)
+    return run_dir
+
+
+def _write_results(
+    cfg: ExperimentConfig,
+    run_dir: Path,
+    tasks: Sequence[_Task],
+    results: list[_Result],
+    wall_s: float,
+) -> list[dict[str, Any]]:
+    # completion order varies with jobs; rows follow the (fixed) task order
+    order = {t.name: i for i, t in enumerate(tasks)}
+    results = sorted(results, key=lambda r: order[r.task.name])
+    failures = [
+        {"run": r.task.name, "kind": r.task.kind, "error": r.error} for r in results if r.error
+    ]
+    baselines = {r.task.env_label: r.baseline for r in results if r.task.kind == "baseline"}
+    events: dict[str, tuple[str, ...]] = {}
+    for r in results:
+        if r.events:
+            events.setdefault(r.task.env_label, r.events)
+    rows: list[dict[str, Any]] = []
+    line_rows: list[dict[str, Any]] = []
+    for r in results:
+        base = baselines.get(r.task.env_label, {})
+        for rec in r.records:
+            row = {**rec, "env": r.task.env_label, "agent": r.task.label, "seed": r.task.seed}
+            if row.get("eval_return") is not None and "r_ref" in base:
+                row["eval_score"] = float(
+                    normalized_score(row["eval_return"], base["r_zero"], base["r_ref"])
+                )
+            (rows if r.task.kind == "cell" else line_rows).append(row)
+    all_events = list(dict.fromkeys(e for ev in events.values() for e in ev))
+    fixed = set(res.BASE_COLUMNS) | set(all_events) | set(res.EVAL_COLUMNS)
+    stat_cols = list(dict.fromkeys(k for row in rows for k in row if k not in fixed))
+    columns = [*res.BASE_COLUMNS, *all_events, *stat_cols]
+    if cfg.eval_every:
+        columns += list(res.EVAL_COLUMNS)
+    res.write_trials(run_dir / res.TRIALS_FILE, columns, rows)
+
+    cell_wall: dict[tuple[str, str], float] = {}
+    for r in results:
+        if r.task.kind == "cell":
+            key = (r.task.env_label, r.task.label)
+            cell_wall[key] = cell_wall.get(key, 0.0) + r.wall_s
+    summary = res.run_summary(cfg, rows, line_rows, baselines, events, cell_wall, wall_s)
+    summary["errors"] = failures
+    res.write_json(run_dir / res.SUMMARY_FILE, summary)
+    if failures:
+        traces = "\n".join(f"== {r.task.name}\n{r.trace}" for r in results if r.error)
+        (run_dir / ERRORS_FILE).write_text(traces, encoding="utf-8")
+    from lazyrl.experiments.plots import plot_run
+
+    try:
+        summary["plots"] = [p.name for p in plot_run(run_dir)]
+    except Exception as exc:
+        failures.append({"run": "plots", "kind": "plots", "error": f"{type(exc).__name__}: {exc}"})
+    if cfg.analysis:
+        try:
+            analysis = res.run_analysis(cfg.analysis, run_dir)
+            summary["claims"] = analysis.claims
+            summary["analysis_markdown"] = analysis.markdown
+            (run_dir / ANALYSIS_FILE).write_text(analysis.markdown, encoding="utf-8")
+        except Exception as exc:
+            failures.append(
+                {"run": "analysis", "kind": "analysis", "error": f"{type(exc).__name__}: {exc}"}
+            )
+            with (run_dir / ERRORS_FILE).open("a", encoding="utf-8") as fh:
+                fh.write(f"== analysis\n{traceback.format_exc()}")
+    summary["errors"] = failures
+    res.write_json(run_dir / res.SUMMARY_FILE, summary)
+    return failures
+
+
+__all__ = ["Plan", "RunFailedError", "load_experiment", "prepare", "run_experiment"]

@@ -1,0 +1,99 @@
+"""The experiment registry and the references experiment's definition."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from lazyrl_testkit import install
+
+from lazyrl.cli import main
+from lazyrl.experiments import (
+    AgentConfig,
+    EnvConfig,
+    ExperimentConfig,
+    catalog,
+    get_experiment,
+    list_experiments,
+    paper_experiments,
+    register_experiment,
+)
+from lazyrl.experiments.catalog import figure1_starts
+
+
+@pytest.fixture
+def registry(monkeypatch):
+    monkeypatch.setattr(catalog, "_EXPERIMENTS", dict(catalog._EXPERIMENTS))
+
+
+def _tiny(name: str = "tiny") -> ExperimentConfig:
+    return ExperimentConfig(
+        name, envs=(EnvConfig("Pendulum-v1"),), agents=(AgentConfig("r", "random"),)
+    )
+
+
+def tiny_factory() -> ExperimentConfig:
+    return _tiny()
+
+
+def test_register_get_and_list(registry):
+    register_experiment("tiny", _tiny())
+    register_experiment("tiny2", lambda: _tiny("tiny2"), paper=True)
+    assert get_experiment("tiny") == _tiny()
+    assert list_experiments()[-2:] == ["tiny", "tiny2"]
+    assert paper_experiments() == ["references", "tiny2"]  # registration order
+    with pytest.raises(ValueError, match=r"unknown experiment 'zzz'.*references"):
+        get_experiment("zzz")
+    register_experiment("other", _tiny())  # its config is named "tiny"
+    with pytest.raises(ValueError, match="not a config named 'other'"):
+        get_experiment("other")
+    with pytest.raises(ValueError, match="module:function"):
+        register_experiment("x", "no_colon")
+
+
+def test_a_module_function_source_is_imported_when_asked(registry):
+    register_experiment("tiny", f"{__name__}:tiny_factory")
+    assert get_experiment("tiny").agents[0].label == "r"
+
+
+def test_references_is_the_first_paper_experiment():
+    cfg = get_experiment("references")
+    assert paper_experiments()[0] == "references"
+    assert (cfg.trials, cfg.seeds, cfg.quick.seeds, cfg.quick.trials) == (5, 5, 2, 2)
+    assert [e.id for e in cfg.envs] == [
+        "lazyrl/CartCenteringSmall-v0",
+        "lazyrl/CartCentering-v0",
+        "lazyrl/CartPole-v0",
+        "lazyrl/LaneFollowing-v0",
+        "lazyrl/Tailgating-v0",
+    ]
+    on = {e.label: [a.label for a in cfg.agents_for(str(e.label))] for e in cfg.envs}
+    assert on["CartPole-v0"] == ["lqr", "random"]
+    assert on["Tailgating-v0"] == ["idm", "time-gap", "random"]
+    assert cfg.analysis == "lazyrl.experiments.catalog:analyze_references"
+    assert "2 seed(s) instead of 5" in cfg.describe_quick()
+
+
+def test_figure1_schedule():
+    starts = figure1_starts()
+    assert len(starts) == 50
+    assert [abs(p) for p, _ in starts] == [1.0] * 20 + [0.5] * 10 + [0.25] * 10 + [0.125] * 10
+    assert [p > 0 for p, _ in starts[:4]] == [True, False, True, False]
+    assert all(v == 0.0 for _, v in starts)
+
+
+def test_cli_exits_1_when_a_cell_fails(tmp_path, capsys):
+    install()
+    exp = ExperimentConfig(
+        "failing",
+        envs=(EnvConfig("lazyrl-test/Drift-v0"),),
+        agents=(AgentConfig("bad", "steady", {"fail_at_trial": 1}),),
+        trials=2,
+        seeds=1,
+    )
+    path = tmp_path / "exp.json"
+    path.write_text(json.dumps(exp.to_dict()))
+    assert main(["run", str(path), "--jobs", "1", "--out", str(tmp_path / "run")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Drift-v0__bad__0" in err and "planned failure" in err
+    assert (tmp_path / "run" / "errors.txt").exists()

@@ -1,0 +1,235 @@
+"""The runner: the run folder's files, determinism across jobs, failures, invalid input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+
+import pytest
+from lazyrl_testkit import DRIFT_ID, install
+
+from lazyrl.experiments import (
+    AgentConfig,
+    EnvConfig,
+    EvalConfig,
+    ExperimentConfig,
+    ReferenceConfig,
+    plot_run,
+    run_experiment,
+)
+from lazyrl.experiments.results import BASE_COLUMNS, read_trials
+from lazyrl.experiments.runner import RunFailedError
+
+
+@pytest.fixture(autouse=True)
+def _kit():
+    install()
+
+
+def _drift(**kw) -> ExperimentConfig:
+    base = dict(
+        name="drift",
+        envs=(
+            EnvConfig(
+                DRIFT_ID,
+                start_states=((0.4,), (-0.3,)),
+                evaluation=EvalConfig(
+                    starts=((0.5,), (-0.5,)), reference=ReferenceConfig("steady", {"level": 1.0})
+                ),
+                reference_lines=(ReferenceConfig("steady", {"level": 1.0}, label="best"),),
+            ),
+        ),
+        agents=(AgentConfig("steady", "steady", {"level": 0.3}), AgentConfig("random", "random")),
+        trials=3,
+        seeds=2,
+        eval_every=2,
+        analysis="lazyrl_testkit:analysis",
+    )
+    base.update(kw)
+    return ExperimentConfig(**base)
+
+
+def _pendulum(**kw) -> ExperimentConfig:
+    base = dict(
+        name="pend",
+        envs=(EnvConfig("Pendulum-v1", kwargs={"max_episode_steps": 12}),),
+        agents=(AgentConfig("random", "random"), AgentConfig("steady", "steady")),
+        trials=3,
+        seeds=2,
+    )
+    base.update(kw)
+    return ExperimentConfig(**base)
+
+
+def _without_wall(path):
+    with path.open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    i = rows[0].index("wall_s")
+    return [r[:i] + r[i + 1 :] for r in rows]
+
+
+def test_run_folder_holds_every_file_and_column(tmp_path):
+    run = run_experiment(_drift(), out=tmp_path / "run", jobs=1)
+    names = {p.name for p in run.iterdir()}
+    assert {
+        "config.json",
+        "trials.csv",
+        "summary.json",
+        "returns_Drift-v0.png",
+        "eval_score.png",
+        "analysis.md",
+    } <= names
+    assert "errors.txt" not in names
+    columns, rows = read_trials(run / "trials.csv")
+    assert columns[: len(BASE_COLUMNS)] == list(BASE_COLUMNS)
+    assert columns[len(BASE_COLUMNS) :] == [
+        "out",
+        "near",
+        "steps_seen",
+        "first_obs",
+        "eval_return",
+        "eval_score",
+    ]
+    assert len(rows) == 2 * 2 * 3
+    assert [(r["agent"], r["seed"], r["trial"]) for r in rows[:4]] == [
+        ("steady", 0, 1),
+        ("steady", 0, 2),
+        ("steady", 0, 3),
+        ("steady", 1, 1),
+    ]
+    steady = [r for r in rows if r["agent"] == "steady"]
+    # the start schedule reached the agent: trials 1, 2, 3 start at 0.4, -0.3, 0.4
+    assert [round(r["first_obs"], 6) for r in steady[:3]] == [0.4, -0.3, 0.4]
+    assert all(r["first_obs"] is None for r in rows if r["agent"] == "random")
+    # evaluation after trials 2 and 3 (every 2, and after the last)
+    assert [r["trial"] for r in rows if r["eval_return"] is not None][:2] == [2, 3]
+    assert all((r["eval_score"] is None) == (r["eval_return"] is None) for r in rows)
+
+    summary = json.loads((run / "summary.json").read_text())
+    env = summary["envs"]["Drift-v0"]
+    assert env["eval"]["episodes"] == 2 and env["eval"]["reference"] == "steady"
+    assert env["eval"]["r_ref"] > env["eval"]["r_zero"]  # pushing back beats holding still
+    assert len(env["reference_lines"]["best"]["return_per_trial"]) == 3
+    s = env["agents"]["steady"]
+    assert s["return_all"]["n"] == 2 and s["failures"] == sum(r["failure"] for r in steady)
+    assert set(s["events"]) == {"out", "near"}
+    assert summary["claims"] == [
+        {"claim": "steady ran", "measured": 2, "holds": True},
+        {"claim": "random ran", "measured": 2, "holds": True},
+    ]
+    assert summary["errors"] == []
+    meta = json.loads((run / "config.json").read_text())
+    assert ExperimentConfig.from_dict(meta["config"]) == _drift()
+    assert meta["run"]["seeds"] == [0, 1] and meta["run"]["quick"] is False
+
+
+def test_same_seed_same_trials_and_jobs_do_not_matter(tmp_path):
+    cfg = _drift(analysis=None)
+    a = run_experiment(cfg, out=tmp_path / "a", jobs=1)
+    b = run_experiment(cfg, out=tmp_path / "b", jobs=1)
+    c = run_experiment(cfg, out=tmp_path / "c", jobs=2)
+    assert _without_wall(a / "trials.csv") == _without_wall(b / "trials.csv")
+    assert _without_wall(a / "trials.csv") == _without_wall(c / "trials.csv")
+    # the control: other seeds give other returns
+    d = run_experiment(_drift(analysis=None, seed_values=(5, 6)), out=tmp_path / "d", jobs=1)
+    ret = lambda p: [r["return"] for r in read_trials(p / "trials.csv")[1]]  # noqa: E731
+    assert ret(a) != ret(d)
+
+
+def test_pendulum_with_random_is_deterministic_across_jobs(tmp_path):
+    a = run_experiment(_pendulum(), out=tmp_path / "a", jobs=1)
+    b = run_experiment(_pendulum(), out=tmp_path / "b", jobs=2)
+    assert _without_wall(a / "trials.csv") == _without_wall(b / "trials.csv")
+    columns, rows = read_trials(a / "trials.csv")
+    assert "steps_seen" in columns and len(rows) == 12
+    assert all(r["length"] == 12 and r["failure"] == 0 for r in rows)
+
+
+def test_plots_are_drawn_from_the_files_alone(tmp_path):
+    run = run_experiment(_drift(analysis=None), out=tmp_path / "run", jobs=1)
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for name in ("config.json", "trials.csv", "summary.json"):
+        shutil.copy(run / name, copy / name)
+    paths = plot_run(copy)
+    assert sorted(p.name for p in paths) == ["eval_score.png", "returns_Drift-v0.png"]
+    for p in paths:
+        assert p.parent == copy and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_failed_cell_keeps_the_others(tmp_path):
+    cfg = _drift(
+        analysis=None,
+        agents=(
+            AgentConfig("bad", "steady", {"fail_at_trial": 2}),
+            AgentConfig("random", "random"),
+        ),
+    )
+    with pytest.raises(RunFailedError, match="planned failure") as info:
+        run_experiment(cfg, out=tmp_path / "run", jobs=2)
+    run = info.value.run_dir
+    assert sorted(f["run"] for f in info.value.failures) == ["Drift-v0__bad__0", "Drift-v0__bad__1"]
+    _, rows = read_trials(run / "trials.csv")
+    assert len([r for r in rows if r["agent"] == "random"]) == 6
+    assert [r["trial"] for r in rows if r["agent"] == "bad"] == [1, 1]  # what finished
+    assert "planned failure" in (run / "errors.txt").read_text()
+    summary = json.loads((run / "summary.json").read_text())
+    assert len(summary["errors"]) == 2
+    assert (run / "returns_Drift-v0.png").exists()
+
+
+def test_non_strict_run_warns_and_returns(tmp_path):
+    cfg = _drift(analysis=None, agents=(AgentConfig("bad", "steady", {"fail_at_trial": 1}),))
+    with pytest.warns(RuntimeWarning, match="failed"):
+        run = run_experiment(cfg, out=tmp_path / "run", jobs=1, strict=False)
+    assert (run / "summary.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("cfg", "message"),
+    [
+        (lambda: _drift(agents=(AgentConfig("s", "steady", {"speed": 1}),)), "speed"),
+        (lambda: _pendulum(envs=(EnvConfig("Pendulum-v1", kwargs={"bogus": 1}),)), "bogus"),
+        (lambda: _drift(envs=(EnvConfig(DRIFT_ID, start_states=((0.1, 0.2),)),)), "start_states"),
+    ],
+)
+def test_invalid_input_writes_nothing(tmp_path, cfg, message):
+    with pytest.raises(ValueError, match=message):
+        run_experiment(cfg(), out=tmp_path / "run", jobs=1)
+    assert not (tmp_path / "run").exists()
+
+
+def test_other_bad_arguments(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match="unknown experiment 'nope'"):
+        run_experiment("nope")
+    with pytest.raises(ValueError, match="jobs"):
+        run_experiment(_pendulum(), jobs=0)
+    with pytest.raises(ValueError, match="seeds"):
+        run_experiment(_pendulum(), seeds=0)
+    assert list(tmp_path.iterdir()) == []
+    run = run_experiment(_pendulum(), seeds=1, trials=1, jobs=1)
+    assert run.parent.name == "runs" and run.name.startswith("pend-")
+    with pytest.raises(ValueError, match="already holds a run"):
+        run_experiment(_pendulum(), out=run, jobs=1)
+
+
+def test_a_json_file_is_an_experiment(tmp_path):
+    path = tmp_path / "exp.json"
+    path.write_text(json.dumps(_pendulum(name="fromfile").to_dict()))
+    run = run_experiment(str(path), out=tmp_path / "run", trials=1, seeds=1, jobs=1)
+    assert len(read_trials(run / "trials.csv")[1]) == 2
+    # a run's config.json is an experiment too
+    again = run_experiment(str(run / "config.json"), out=tmp_path / "again", jobs=1)
+    assert _without_wall(again / "trials.csv") == _without_wall(run / "trials.csv")
+
+
+def test_evaluation_without_a_reference_records_returns_only(tmp_path):
+    run = run_experiment(_pendulum(eval_every=2, trials=3), out=tmp_path / "run", jobs=1)
+    _, rows = read_trials(run / "trials.csv")
+    assert [r["trial"] for r in rows if r["eval_return"] is not None][:2] == [2, 3]
+    assert all(r["eval_score"] is None for r in rows)
+    ev = json.loads((run / "summary.json").read_text())["envs"]["Pendulum-v1"]["eval"]
+    assert ev["episodes"] == 5 and "r_ref" not in ev and ev["r_zero"] < 0
+    assert (run / "eval_score.png").exists()
