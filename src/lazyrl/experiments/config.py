@@ -324,6 +324,9 @@ class ExperimentConfig:
     """One paragraph for the report: what the experiment shows."""
     eval_every: int | None = None
     """Greedy evaluation after every this many trials (and after the last); ``None`` off."""
+    eval_first: int = 0
+    """Also evaluate after each of the first this many trials (when evaluation is on):
+    "trials until the score first reaches 0.9" needs every early trial, not every k-th."""
     last_trials: int = 10
     """``summary.json`` also summarizes the mean return of each run's last this many trials."""
     quick: QuickConfig = field(default_factory=QuickConfig)
@@ -356,6 +359,12 @@ class ExperimentConfig:
         _check_count(self.seeds, "seeds")
         _check_count(self.last_trials, "last_trials")
         _check_count(self.eval_every, "eval_every", allow_none=True)
+        if (
+            isinstance(self.eval_first, bool)
+            or not isinstance(self.eval_first, int)
+            or (self.eval_first < 0)
+        ):
+            raise ValueError(f"eval_first must be a non-negative integer, got {self.eval_first!r}")
         values = _ints(self.seed_values, "seed_values")
         if values is not None and len(values) != self.seeds:
             raise ValueError(f"seed_values has {len(values)} value(s) but seeds is {self.seeds}")

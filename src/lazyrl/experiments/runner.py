@@ -71,6 +71,7 @@ class _Task:
     seed: int = 0
     evaluation: EvalConfig | None = None
     eval_every: int | None = None
+    eval_first: int = 0
 
 
 @dataclass
@@ -114,11 +115,12 @@ def _make(task: _Task, spec: AgentSpec, env: gym.Env[Any, Any], params: dict[str
     return make_agent(spec.name, env, seed=task.seed, **params)
 
 
-def _eval_points(trials: int, every: int | None) -> list[int]:
+def _eval_points(trials: int, every: int | None, first: int = 0) -> list[int]:
+    """The trials after which a greedy evaluation runs (always ending at ``trials``)."""
     if every is None:
         return [trials]
-    points = list(range(every, trials + 1, every))
-    return points if points and points[-1] == trials else [*points, trials]
+    points = set(range(every, trials + 1, every)) | set(range(1, min(first, trials) + 1))
+    return sorted(points | {trials})
 
 
 def _run_cell(task: _Task, out: _Result) -> None:
@@ -129,7 +131,8 @@ def _run_cell(task: _Task, out: _Result) -> None:
     ev = task.evaluation if task.kind == "cell" and task.eval_every else None
     eval_env = gym.make(task.env_spec, **task.env_kwargs) if ev is not None else None
     done = 0
-    for point in _eval_points(task.trials, task.eval_every if ev is not None else None):
+    every = task.eval_every if ev is not None else None
+    for point in _eval_points(task.trials, every, task.eval_first):
         before = len(out.records)
         agent.learn(env, trials=point - done, callback=lambda r: out.records.append(dict(r)))
         if len(out.records) == before and len(agent.history_) >= point - done:
@@ -273,6 +276,7 @@ def _tasks(cfg: ExperimentConfig, specs: dict[str, Any]) -> list[_Task]:
                     params=dict(a.params),
                     evaluation=ev,
                     eval_every=cfg.eval_every,
+                    eval_first=cfg.eval_first,
                 )
                 for seed in cfg.seed_list
             ]
