@@ -138,6 +138,36 @@ def _register_builtins() -> None:
         "constant-time-gap ACC law reference for tailgating",
         learns=False,
     )
+    register_agent(
+        "kr-q",
+        "lazyrl.agents.instance_sarsa:make_kr_q",
+        "instance-based SARSA, kernel-regression Q-function (§2)",
+    )
+    register_agent(
+        "lwr-q",
+        "lazyrl.agents.instance_sarsa:make_lwr_q",
+        "instance-based SARSA, locally-weighted-regression Q-function (§2)",
+    )
+    register_agent(
+        "nn-q",
+        "lazyrl.agents.neural_q:NeuralQ",
+        "SARSA with a one-hidden-layer tanh network, the Figure 1 baseline (§2)",
+    )
+    register_agent(
+        "ps",
+        "lazyrl.agents.model_based:make_ps",
+        "model-based SARSA with a DPN model and continuous prioritized sweeping (§4)",
+    )
+    register_agent(
+        "dyna",
+        "lazyrl.agents.model_based:make_dyna",
+        "model-based SARSA with a DPN model and random (Dyna) planning backups (§4)",
+    )
+    register_agent(
+        "lookahead",
+        "lazyrl.agents.model_based:make_lookahead",
+        "model-based SARSA with a DPN model and N-step lookahead backups (§4)",
+    )
 
 
 _register_builtins()
