@@ -285,3 +285,4 @@ def _lqr_claims(run: Any) -> list[dict[str, Any]]:
 
 
 register_experiment("references", references_config, paper=True)
+register_experiment("fig1-forgetting", "lazyrl.experiments.figure1:config", paper=True)

@@ -18,7 +18,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
-_LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
+_LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+@-]*$")
 DEFAULT_EVAL_SEEDS: tuple[int, ...] = (1000, 1001, 1002, 1003, 1004)
 """Evaluation env seeds when an env gives neither starts nor seeds (DOMAINS.md §8.4)."""
 
@@ -28,7 +28,7 @@ _T = TypeVar("_T")
 def _check_label(value: Any, what: str) -> str:
     if not isinstance(value, str) or not _LABEL.match(value):
         raise ValueError(
-            f"{what} must be a non-empty name of letters, digits and ._+- "
+            f"{what} must be a non-empty name of letters, digits and ._+-@ "
             f"(it names files), got {value!r}"
         )
     return value
