@@ -1,0 +1,181 @@
+"""Value propagation with the model: the simulated backup of ``DoModelBasedRL`` (paper §3, §4).
+
+A simulated backup at ψ = (s, a) asks the model for the mean outcome (ŝ′, r̂, p_term), picks
+the next action â′ at ŝ′ (the paper's cheap neighbour-weighted action by default, or the greedy
+one), and moves the memory toward the Bellman target
+
+.. math:: y = \\hat r + \\gamma\\,(1 - p_\\text{term})\\,\\hat Q(\\hat s', \\hat a')
+
+with the same TD update as a real step (``Q_i += α δ g_i``). It inserts a new instance only
+where the memory has no neighbour within its minimum distance (DESIGN.md "Model-based RL",
+DOMAINS.md §8.12), so planning refines the memory instead of flooding it. Each backup reports
+the changed stored values ΔQ, which the priorities consume.
+
+:func:`bellman_target` is the pure formula; :func:`model_backup` applies it to a batch of ψ on
+an :class:`~lazyrl.memory.InstanceQ` with a :class:`~lazyrl.model.DPN` (or anything with the
+same ``mean_next``), in a fixed handful of batched calls whatever the batch size.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from lazyrl.types import FloatArray
+
+NEXT_ACTIONS = ("cheap", "greedy")
+"""How the next action â′ at the predicted outcome is chosen."""
+
+
+class MeanModel(Protocol):
+    """What a backup needs of a model: the batched mean outcome (the DPN's ``mean_next``)."""
+
+    def mean_next(self, obs: ArrayLike, action: ArrayLike) -> Any:
+        """``(next_obs (n, obs_dim), reward (n,), p_terminated (n,))``."""
+        ...
+
+
+class BackupResult(NamedTuple):
+    """What one batch of simulated backups did.
+
+    Attributes
+    ----------
+    targets : (b,) array
+        The Bellman targets y.
+    td_errors : (b,) array
+        ``y − Q̂(s, a)`` before the update.
+    indices : (c,) int array
+        Ids of the changed instances (neighbours, then new instances).
+    delta_q : (c,) array
+        Their changes (for a new instance: its value minus what the memory predicted there).
+    n_inserted : int
+        New instances stored by this batch.
+    next_obs : (b, obs_dim) array
+        The model's mean outcomes ŝ′.
+    p_terminated : (b,) array
+        The model's termination probabilities.
+    """
+
+    targets: FloatArray
+    td_errors: FloatArray
+    indices: NDArray[np.int64]
+    delta_q: FloatArray
+    n_inserted: int
+    next_obs: FloatArray
+    p_terminated: FloatArray
+
+
+def bellman_target(reward: ArrayLike, p_terminated: ArrayLike, q_next: ArrayLike,
+                   gamma: float) -> FloatArray:
+    """The simulated SARSA target ``r̂ + γ (1 − p_term) Q̂(ŝ′, â′)`` (paper §3, DESIGN.md).
+
+    Parameters
+    ----------
+    reward : (b,) array
+        Mean reward r̂ of each ψ.
+    p_terminated : (b,) array
+        Probability that the step ends the episode (a failure; no bootstrap then).
+    q_next : (b,) array
+        Q̂ at the mean outcome and the chosen next action.
+    gamma : float
+        Discount factor.
+
+    Returns
+    -------
+    (b,) array
+
+    Examples
+    --------
+    >>> bellman_target([1.0, 1.0], [0.0, 1.0], [10.0, 10.0], 0.9).tolist()
+    [10.0, 1.0]
+    """
+    r = np.asarray(reward, dtype=np.float64)
+    p = np.asarray(p_terminated, dtype=np.float64)
+    q = np.asarray(q_next, dtype=np.float64)
+    out: FloatArray = r + gamma * (1.0 - p) * q
+    return out
+
+
+def pick_actions(memory: Any, next_obs: FloatArray, rule: str) -> FloatArray:
+    """â′ at ``next_obs (b, obs_dim)`` by ``rule``: ``"cheap"`` (the paper's neighbour-weighted
+    action, §4, one state-index query) or ``"greedy"`` (the full search, dearer by the grid
+    and the gradient steps)."""
+    if rule == "cheap":
+        return np.asarray(memory.cheap_action(next_obs), dtype=np.float64)
+    if rule == "greedy":
+        return np.asarray(memory.greedy_action(next_obs)[0], dtype=np.float64)
+    raise ValueError(f"next_action must be one of {NEXT_ACTIONS}, got {rule!r}")
+
+
+def next_actions(memory: Any, next_obs: FloatArray, rule: str) -> tuple[FloatArray, FloatArray]:
+    """â′ at ``next_obs (b, obs_dim)`` (:func:`pick_actions`) and ``Q̂(ŝ′, â′) (b,)``."""
+    if rule == "greedy":
+        acts, vals = memory.greedy_action(next_obs)
+        return np.asarray(acts, dtype=np.float64), np.asarray(vals, dtype=np.float64)
+    acts = pick_actions(memory, next_obs, rule)
+    return acts, np.asarray(memory.predict(next_obs, acts), dtype=np.float64)
+
+
+def model_backup(memory: Any, model: MeanModel, obs: ArrayLike, actions: ArrayLike,
+                 gamma: float, *, next_action: str = "cheap",
+                 insert: str = "if_no_neighbour", outcome: Any = None,
+                 next_acts: ArrayLike | None = None,
+                 q_next: ArrayLike | None = None) -> BackupResult:
+    """Value-propagate a batch of ψ = (s, a) with the model (paper §3–§4, DESIGN.md).
+
+    Parameters
+    ----------
+    memory : InstanceQ
+        Updated in place by :meth:`~lazyrl.memory.InstanceQ.update_batch` (simultaneous
+        semantics: every row's TD error uses the memory as it was before the batch).
+    model : DPN or any object with ``mean_next``
+        Gives the mean outcome ``(ŝ′, r̂, p_term)``.
+    obs : (b, obs_dim) array
+    actions : (b, act_dim) array
+    gamma : float
+        Discount factor.
+    next_action : {"cheap", "greedy"}
+        How â′ is chosen at ŝ′ (:func:`next_actions`).
+    insert : str
+        Insertion rule of the update; ``"if_no_neighbour"`` (the default) stores a new
+        instance only where none lies within the memory's minimum distance.
+    outcome : MeanNext, optional
+        The model's mean outcome of these rows when the caller has it already (the lookahead
+        planner simulated them): skips the model call.
+    next_acts : (b, act_dim) array, optional
+        The next actions at the outcomes when already chosen (the lookahead trajectory).
+    q_next : (b,) array, optional
+        ``Q̂(ŝ′, â′)`` when already evaluated (the prioritized planner shares one smoother
+        call between its backups and its priorities).
+
+    Returns
+    -------
+    BackupResult
+
+    Notes
+    -----
+    Cost: ``mean_next``, ``cheap_action``, ``predict`` and ``update_batch``, one batched call
+    each, whatever ``b`` (fewer when ``outcome`` / ``next_acts`` are given).
+    """
+    s = np.atleast_2d(np.asarray(obs, dtype=np.float64))
+    a = np.atleast_2d(np.asarray(actions, dtype=np.float64))
+    nxt, r, p = model.mean_next(s, a) if outcome is None else outcome
+    nxt = np.atleast_2d(np.asarray(nxt, dtype=np.float64))
+    r = np.atleast_1d(np.asarray(r, dtype=np.float64))
+    p = np.atleast_1d(np.asarray(p, dtype=np.float64))
+    if q_next is not None:
+        qn = np.asarray(q_next, dtype=np.float64)
+    elif next_acts is None:
+        _, qn = next_actions(memory, nxt, next_action)
+    else:
+        qn = np.asarray(memory.predict(nxt, np.atleast_2d(next_acts)), dtype=np.float64)
+    y = bellman_target(r, p, qn, gamma)
+    res = memory.update_batch(s, a, y, insert=insert)
+    return BackupResult(y, np.asarray(res.td_errors), np.asarray(res.indices, dtype=np.int64),
+                        np.asarray(res.delta_q), int(np.count_nonzero(res.inserted)), nxt, p)
+
+
+__all__ = ["NEXT_ACTIONS", "BackupResult", "MeanModel", "bellman_target", "model_backup",
+           "next_actions", "pick_actions"]

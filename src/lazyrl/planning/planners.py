@@ -1,0 +1,277 @@
+"""The three planners of ``DoModelBasedRL``'s "while there is computation time" loop (paper §4).
+
+* :class:`RandomPlanner` — Dyna: back up random candidates (:class:`RandomCandidates`).
+* :class:`LookaheadPlanner` — simulate N steps forward from the agent's current (s, a) with the
+  model and back them up from the far end first.
+* :class:`~lazyrl.planning.sweeping.PrioritizedPlanner` — continuous generalized prioritized
+  sweeping (in :mod:`lazyrl.planning.sweeping`, built on this module's :class:`Planner`).
+
+All three share :meth:`Planner.plan`: rounds of at most ``batch`` backups until the budget — a
+number of backups, or a wall-clock deadline checked between rounds (anytime) — is spent.
+Every backup is :func:`~lazyrl.planning.backup.model_backup`. The statistics
+(:class:`PlanStats`) split the planning time into backups, priorities and candidate
+generation, so the cost of focusing can be held against its benefit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lazyrl.planning.backup import BackupResult, model_backup, pick_actions
+from lazyrl.planning.candidates import RandomCandidates
+from lazyrl.types import FloatArray
+
+PLANNERS = ("prioritized", "random", "lookahead")
+"""Planner names accepted by :func:`make_planner`."""
+
+
+class RealStep(NamedTuple):
+    """What a real step hands to the planner (steps (2)–(4) of ``DoModelBasedRL``).
+
+    ``delta_theta`` is the model change of step (3); ``changed_ids`` / ``delta_q`` the value
+    changes of the real backup (4); ``next_action`` the action about to be taken (None after a
+    terminal step).
+    """
+
+    obs: FloatArray
+    action: FloatArray
+    next_obs: FloatArray
+    terminated: bool
+    next_action: FloatArray | None
+    delta_theta: Mapping[str, FloatArray]
+    changed_ids: NDArray[np.int64]
+    delta_q: FloatArray
+
+
+@dataclass
+class PlanStats:
+    """Planning counters and timers (reset per trial by the agent)."""
+
+    backups: int = 0
+    rounds: int = 0
+    fallback_backups: int = 0
+    plan_inserts: int = 0
+    priority_evals: int = 0
+    priority_queried: int = 0
+    queue_pushed: int = 0
+    popped: int = 0
+    stale_pops: int = 0
+    verify_passes: int = 0
+    plan_s: float = 0.0
+    backup_s: float = 0.0
+    priority_s: float = 0.0
+    candidates_s: float = 0.0
+
+    def reset(self) -> None:
+        """Zero every field."""
+        for f in fields(self):
+            setattr(self, f.name, type(getattr(self, f.name))())
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Planning budget of one real step (DOMAINS.md §8.13): backups, or wall time, or both."""
+
+    backups: int | None = 10
+    """Most simulated backups (None: no count limit)."""
+    seconds: float | None = None
+    """Wall-clock budget (None: no deadline); checked between rounds."""
+
+    def __post_init__(self) -> None:
+        if self.backups is None and self.seconds is None:
+            raise ValueError("a planning budget needs backups_per_step or ms_per_step")
+        if self.backups is not None and self.backups < 0:
+            raise ValueError(f"backups_per_step must be >= 0, got {self.backups!r}")
+        if self.seconds is not None and not (math.isfinite(self.seconds) and self.seconds >= 0):
+            raise ValueError(f"ms_per_step must be finite and >= 0, got {self.seconds!r}")
+
+
+class Planner:
+    """Shared loop and backup of the planners (paper §4, steps (5)–(7)).
+
+    Parameters
+    ----------
+    memory : InstanceQ
+    model : DPN
+    candidates : RandomCandidates
+    gamma : float
+    rng : numpy.random.Generator
+    batch : int
+        Backups per round (top-B popped at once for the prioritized planner).
+    next_action : {"cheap", "greedy"}
+    insert : str
+        Insertion rule of simulated backups (default: only where no neighbour is near).
+    alpha : float, optional
+        TD step size of simulated backups (default: the memory's, as for a real step).
+    """
+
+    def __init__(self, memory: Any, model: Any, candidates: RandomCandidates, *, gamma: float,
+                 rng: np.random.Generator, batch: int = 1, next_action: str = "cheap",
+                 insert: str = "if_no_neighbour", alpha: float | None = None) -> None:
+        if int(batch) < 1:
+            raise ValueError(f"batch_backups must be >= 1, got {batch!r}")
+        self.memory, self.model, self.candidates = memory, model, candidates
+        self.gamma, self.rng, self.batch = float(gamma), rng, int(batch)
+        self.next_action, self.insert = next_action, insert
+        if alpha is not None and not (math.isfinite(alpha) and 0.0 < alpha <= 1.0):
+            raise ValueError(f"plan_alpha must be None or in (0, 1], got {alpha!r}")
+        self.alpha = alpha
+        self.stats = PlanStats()
+
+    def plan(self, step: RealStep, budget: Budget) -> None:
+        """Spend ``budget`` on simulated backups after the real ``step``."""
+        start = time.perf_counter()
+        deadline = None if budget.seconds is None else start + budget.seconds
+        self._begin(step)
+        done = 0
+        while budget.backups is None or done < budget.backups:
+            if deadline is not None and time.perf_counter() >= deadline:
+                break
+            room = self._round_size() if budget.backups is None else min(
+                self._round_size(), budget.backups - done)
+            n = self._round(room, deadline)
+            if n == 0:
+                break
+            done += n
+            self.stats.rounds += 1
+        self.stats.plan_s += time.perf_counter() - start
+
+    def _begin(self, step: RealStep) -> None:
+        """Hook: what a planner does with the real step before its rounds."""
+
+    def _round_size(self) -> int:
+        """Most backups of one round."""
+        return self.batch
+
+    def _round(self, size: int, deadline: float | None) -> int:
+        """Do at most ``size`` backups; return how many (0 ends the planning of this step)."""
+        raise NotImplementedError
+
+    def backup(self, obs: FloatArray, act: FloatArray, **kw: Any) -> BackupResult:
+        """One batch of simulated backups (:func:`model_backup`), timed and counted."""
+        t0 = time.perf_counter()
+        alpha = self.memory.alpha
+        if self.alpha is not None:  # InstanceQ.update_batch takes no step size of its own
+            self.memory.alpha = self.alpha
+        try:
+            res = model_backup(self.memory, self.model, obs, act, self.gamma,
+                               next_action=self.next_action, insert=self.insert, **kw)
+        finally:
+            self.memory.alpha = alpha
+        self.stats.backup_s += time.perf_counter() - t0
+        self.stats.backups += int(np.shape(obs)[0])
+        self.stats.plan_inserts += res.n_inserted
+        return res
+
+    def _draw(self, n: int) -> tuple[FloatArray, FloatArray]:
+        t0 = time.perf_counter()
+        out = self.candidates.draw(n, self.rng)
+        self.stats.candidates_s += time.perf_counter() - t0
+        return out
+
+    def extra_stats(self) -> dict[str, Any]:
+        """Planner-specific statistics for the trial record."""
+        return {}
+
+
+class RandomPlanner(Planner):
+    """Dyna (Sutton 1990; DOMAINS.md §6.3): back up random candidates with the model."""
+
+    def _round(self, size: int, deadline: float | None) -> int:
+        obs, act = self._draw(size)
+        self.backup(obs, act)
+        return size
+
+
+class LookaheadPlanner(Planner):
+    """N-step forward simulation from the current (s, a), backed up from the far end (§4).
+
+    The first trajectory follows the model's mean outcomes and the ``next_action`` rule from
+    the action the agent is about to take; each further one (a larger budget, or ``batch``
+    trajectories side by side) adds Gaussian noise of ``noise`` × the action range to every
+    later action. A trajectory stops where the model's termination probability passes 1/2.
+    A round of ``room`` backups runs ``min(batch, room // depth)`` trajectories (at least
+    one) of ``min(depth, room // trajectories)`` steps, so the budget is never exceeded.
+
+    Parameters
+    ----------
+    depth : int
+        Simulated steps per trajectory (N).
+    noise : float
+    """
+
+    def __init__(self, *args: Any, depth: int = 10, noise: float = 0.1, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        if int(depth) < 1:
+            raise ValueError(f"lookahead_depth must be >= 1, got {depth!r}")
+        self.depth, self.noise = int(depth), float(noise)
+        self._start: tuple[FloatArray, FloatArray] | None = None
+        self._n_traj = 0
+
+    def _round_size(self) -> int:
+        return self.batch * self.depth
+
+    def _begin(self, step: RealStep) -> None:
+        ok = not step.terminated and step.next_action is not None
+        self._start = (step.next_obs, np.asarray(step.next_action)) if ok else None
+        self._n_traj = 0
+
+    def _round(self, size: int, deadline: float | None) -> int:
+        if self._start is None:
+            return 0
+        t0 = time.perf_counter()
+        # `batch` trajectories side by side when the room allows whole ones, else one
+        b = max(1, min(self.batch, size // self.depth))
+        depth = max(1, min(self.depth, size // b))
+        lo, hi = self.candidates.act_low, self.candidates.act_high
+        s = np.repeat(self._start[0][None], b, axis=0)
+        a = np.repeat(self._start[1][None], b, axis=0)
+        levels = []
+        alive = np.ones(b, dtype=bool)
+        for _ in range(depth):
+            out = self.model.mean_next(s, a)
+            nxt = np.atleast_2d(out[0])
+            a_next = pick_actions(self.memory, nxt, self.next_action)
+            noisy = np.arange(b) + self._n_traj > 0
+            a_next = np.where(noisy[:, None], np.clip(
+                a_next + self.noise * (hi - lo) * self.rng.standard_normal(a_next.shape), lo, hi),
+                a_next)
+            levels.append((s, a, out, a_next, alive.copy()))
+            alive &= np.asarray(out[2]) < 0.5
+            if not alive.any():
+                break
+            s, a = nxt, a_next
+        self.stats.candidates_s += time.perf_counter() - t0
+        self._n_traj += b
+        done = 0
+        for s_l, a_l, out_l, an_l, ok in reversed(levels):
+            if deadline is not None and done and time.perf_counter() >= deadline:
+                break
+            rows = np.flatnonzero(ok)
+            outcome = tuple(np.atleast_1d(np.asarray(x))[rows] for x in out_l)
+            self.backup(s_l[rows], a_l[rows], outcome=outcome, next_acts=an_l[rows])
+            done += rows.size
+        return done
+
+
+def make_planner(name: str, *args: Any, **kw: Any) -> Planner:
+    """Build the planner called ``name`` (one of :data:`PLANNERS`); keyword arguments that the
+    planner does not take are refused by its constructor."""
+    from lazyrl.planning.sweeping import PrioritizedPlanner  # it builds on this module
+
+    classes: dict[str, type[Planner]] = {"prioritized": PrioritizedPlanner,
+                                         "random": RandomPlanner, "lookahead": LookaheadPlanner}
+    if name not in classes:
+        raise ValueError(f"planner must be one of {PLANNERS}, got {name!r}")
+    return classes[name](*args, **kw)
+
+
+__all__ = ["PLANNERS", "Budget", "LookaheadPlanner", "PlanStats", "Planner", "RandomPlanner",
+           "RealStep", "make_planner"]

@@ -1,0 +1,364 @@
+"""Continuous generalized prioritized sweeping, the ``prioritized`` planner (paper §4).
+
+The paper's loop: after each change to the model or the values, ``update-priorities`` scores
+fresh candidates ``W = PickRandomPsi ∪ UseMCMCForPsi(state)`` and places them on a queue; each
+planning iteration backs up the top of the queue. Here (DESIGN.md "Prioritized sweeping"):
+
+* the queue is a :class:`~lazyrl.planning.queue.CellQueue` over cells of the scaled ψ space
+  (side τ/2), accumulating the priorities of candidates that fall into a queued cell;
+* priorities are :mod:`lazyrl.planning.priority`'s terms for all candidates at once, with the
+  paper's cheap â; candidates whose outcome lies beyond the smoother's reach of every changed
+  instance have no Q-change term and skip the memory queries;
+* **verification**: a round pops ``verify × B`` cells, computes their actual TD errors in the
+  same batched smoother call that serves the backups, and backs up the B best by the verified
+  priority ``min(priority, |δ|)``, putting the others back with it (:meth:`_select` says
+  why the minimum). A priority is an estimate; after one backup its siblings (other
+  candidates that lean on the same instances) are overestimates, and without this check the
+  queue spends its backups on them (on the chain of the tests, 2× the backups). Popped cells
+  whose verified priority is below the threshold are dropped (``stale_pops``), and the next
+  pass digs twice as deep;
+* **pipelining** (default): the candidates of a change are scored in the next round, in the
+  same model and memory calls as that round's backups, so a round costs about one Dyna round
+  plus array arithmetic; a round whose pops are all stale pops again and then sees them.
+  ``pipeline=False`` scores the real step's candidates before its first round, at the price
+  of one more ``cheap_action`` and ``smooth`` call per real step;
+* an empty queue falls back to random candidates; that share is reported, since a starving
+  queue silently turns prioritized sweeping into Dyna.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lazyrl.model import MeanNext
+from lazyrl.planning.backup import bellman_target, pick_actions
+from lazyrl.planning.candidates import Predecessors
+from lazyrl.planning.mcmc import widened_sigma
+from lazyrl.planning.planners import Planner, RealStep
+from lazyrl.planning.priority import priority_terms, q_change_term, smoothed_values
+from lazyrl.planning.queue import CellQueue
+from lazyrl.types import FloatArray
+
+_Changes = tuple[NDArray[np.int64], FloatArray, FloatArray, dict[str, FloatArray] | None]
+
+
+class _Pending:
+    """Changes not yet scored: value changes (ids, ΔQ), the states whose values changed, and
+    the summed model change Δθ."""
+
+    def __init__(self) -> None:
+        self.ids: list[NDArray[np.int64]] = []
+        self.dq: list[FloatArray] = []
+        self.states: list[FloatArray] = []
+        self.delta_theta: dict[str, FloatArray] | None = None
+
+    def add(self, ids: Any, dq: Any, states: FloatArray,
+            delta_theta: Mapping[str, FloatArray] | None = None) -> None:
+        self.ids.append(np.asarray(ids, dtype=np.int64).reshape(-1))
+        self.dq.append(np.asarray(dq, dtype=np.float64).reshape(-1))
+        self.states.append(np.atleast_2d(states))
+        if delta_theta:
+            old = self.delta_theta or {}
+            self.delta_theta = {k: np.asarray(v, dtype=np.float64) + old.get(k, 0.0)
+                                for k, v in delta_theta.items()}
+
+    def take(self) -> _Changes | None:
+        if not self.states:
+            return None
+        out = (np.concatenate(self.ids), np.concatenate(self.dq), np.concatenate(self.states),
+               self.delta_theta)
+        self.ids, self.dq, self.states, self.delta_theta = [], [], [], None
+        return out
+
+
+class PrioritizedPlanner(Planner):
+    """Continuous generalized prioritized sweeping (paper §4; DESIGN.md; DOMAINS.md §6.5).
+
+    Parameters
+    ----------
+    *args, **kw
+        As :class:`~lazyrl.planning.planners.Planner` (memory, model, candidates, gamma,
+        rng, batch, next_action, insert).
+    n_random : int
+        Random candidates per priority update (NumStates; DOMAINS.md §8.12: 20).
+    n_predecessors : int
+        Predecessor candidates per priority update, spread over the changed states (20).
+    predecessors : Predecessors, optional
+        How predecessors are drawn (default: the linearised posterior).
+    queue_capacity, queue_threshold : int, float
+        Of the :class:`CellQueue` (DOMAINS.md §8.12: 1000, 10⁻⁶).
+    model_term : {"pathwise", "score"}
+        Form of the state-node model term (DOMAINS.md §8.11).
+    n_score_samples : int
+        Sampled outcomes per candidate of the ``"score"`` form.
+    verify : int
+        Cells popped per backup for verification (1: trust the priorities).
+    verify_passes : int
+        Most pops per round when the popped cells are stale.
+    cell_size : float or (d,) array, optional
+        Queue cell side in scaled ψ units (default τ/2, DOMAINS.md §8.12).
+    pipeline : bool
+        Score candidates in the next round's calls (module docstring).
+    random_share : float
+        Expected share of each round's backups taken from random candidates (Dyna's), on top
+        of the fallback.
+    own_change : bool
+        Count the change of a candidate's own prediction in its priority (the full
+        first-order change of its TD error, not only of its target), and add the
+        ``n_neighbours`` most changed instances to the candidates.
+    n_neighbours : int
+    """
+
+    def __init__(self, *args: Any, n_random: int = 20, n_predecessors: int = 20,
+                 predecessors: Predecessors | None = None, queue_capacity: int = 1000,
+                 queue_threshold: float = 1e-6, model_term: str = "pathwise",
+                 n_score_samples: int = 16, verify: int = 2, verify_passes: int = 3,
+                 cell_size: float | FloatArray | None = None, pipeline: bool = True,
+                 random_share: float = 0.0, own_change: bool = False, n_neighbours: int = 20,
+                 **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        if int(verify) < 1 or int(verify_passes) < 1:
+            raise ValueError(f"verify and verify_passes must be >= 1, got {verify!r}, "
+                             f"{verify_passes!r}")
+        self.verify, self.verify_passes, self.pipeline = int(verify), int(verify_passes), \
+            bool(pipeline)
+        self.n_random, self.n_predecessors = int(n_random), int(n_predecessors)
+        self.random_share = float(random_share)
+        self.own_change, self.n_neighbours = bool(own_change), int(n_neighbours)
+        if not 0.0 <= self.random_share <= 1.0:
+            raise ValueError(f"random_share must lie in [0, 1], got {random_share!r}")
+        self.predecessors = predecessors if predecessors is not None else Predecessors()
+        self.queue = CellQueue(0.5 * self.memory.tau if cell_size is None else cell_size,
+                               queue_capacity, queue_threshold)
+        self.model_term, self.n_score_samples = model_term, int(n_score_samples)
+        self._scaler = self.memory.scaler
+        self._od, self._ad = self.memory.obs_dim, self.memory.act_dim
+        self._reach2 = (self.memory.radius * self.memory.tau) ** 2
+        self._pending = _Pending()
+        self._last_popped = np.zeros((0, self.memory.dim))
+        self._last_priority = np.zeros(0)
+
+    # -- the planning loop -------------------------------------------------------------
+
+    def _begin(self, step: RealStep) -> None:
+        """The real step's update-priorities: its ΔQ, its Δθ, predecessors of its state."""
+        self._pending.add(step.changed_ids, step.delta_q, step.obs, step.delta_theta)
+        if not self.pipeline:
+            changes = self._pending.take()
+            assert changes is not None  # just added
+            self._evaluate(*self._none(), *self._candidates(changes), changes)
+
+    def _round(self, size: int, deadline: float | None) -> int:
+        """Score the pending changes' candidates, pop, verify and back up ``size`` ψ."""
+        changes = self._pending.take()
+        obs_w, act_w = self._candidates(changes) if changes is not None else self._none()
+        chosen: list[tuple[FloatArray, ...]] = []
+        n_rand = int(np.count_nonzero(self.rng.random(size) < self.random_share)) \
+            if self.random_share else 0
+        size_q = size - n_rand
+        n_chosen = passes = 0
+        while n_chosen < size_q and passes < self.verify_passes and (
+                len(self.queue) or changes is not None):
+            want = self.verify * (size_q - n_chosen) * 2**passes  # later passes dig deeper
+            obs_q, act_q = self._pop(want if len(self.queue) else 0)
+            ev = self._evaluate(obs_q, act_q, obs_w, act_w, changes)
+            obs_w, act_w = self._none()
+            changes = None  # scored once
+            keep = self._select(ev[4], size_q - n_chosen)
+            chosen.append(tuple(x[keep] for x in (obs_q, act_q, *ev[:4])))
+            n_chosen += keep.size
+            passes += 1
+        if changes is not None:  # a round of random backups only: score the candidates
+            self._evaluate(*self._none(), obs_w, act_w, changes)
+        if n_chosen < size:  # the random share, and the fallback when nothing is queued
+            o, a = self._draw(size - n_chosen)
+            self.stats.fallback_backups += size_q - n_chosen
+            ev = self._evaluate(o, a, *self._none(), None)
+            chosen.append((o, a, *ev[:4]))
+        obs_b, act_b, nxt, r, p, q_next = (np.concatenate(c) for c in zip(*chosen, strict=True))
+        res = self.backup(obs_b, act_b, outcome=(nxt, r, p), q_next=q_next)
+        self._pending.add(res.indices, res.delta_q, obs_b)
+        return size
+
+    def _evaluate(self, obs_q: FloatArray, act_q: FloatArray, obs_w: FloatArray,
+                  act_w: FloatArray, changes: _Changes | None) -> tuple[FloatArray, ...]:
+        """One model call and one memory query of each kind for backup rows and candidates.
+
+        For the ``q`` rows to back up: their outcome, ``Q̂(ŝ′, â′)`` and ``Q̂(ψ)``, so the
+        actual TD error is known before the update. For the ``w`` candidates: their
+        priorities from ``changes``, pushed onto the queue. Returns
+        ``(next_obs, reward, p_term, q_next, td)`` of the ``q`` rows.
+        """
+        t0 = time.perf_counter()
+        nq = obs_q.shape[0]
+        obs, act = np.concatenate([obs_q, obs_w]), np.concatenate([act_q, act_w])
+        if obs.shape[0] == 0:
+            return (np.zeros((0, self._od)), *(np.zeros(0) for _ in range(4)))
+        out = self.model.mean_next(obs, act)
+        nxt, r, p = np.atleast_2d(out[0]), np.atleast_1d(out[1]), np.atleast_1d(out[2])
+        dtheta = changes[3] if changes is not None else None
+        w_out = w_own = np.zeros(0, dtype=np.int64)
+        if changes is not None:
+            near = self._near(nxt[nq:], None, changes[0])
+            if dtheta is not None:  # a model change may reach any candidate
+                moves = self._model_moves(dtheta, obs_w, act_w)
+                near |= moves
+                if not moves.any():
+                    dtheta = None
+            w_out = np.flatnonzero(near)
+            if self.own_change:
+                w_own = np.flatnonzero(self._near(obs_w, act_w, changes[0]))
+        self.stats.priority_queried += w_out.size + w_own.size
+        rows = np.concatenate([np.arange(nq), nq + w_out])
+        m = rows.size
+        ids = np.zeros((0, 1), dtype=np.int64)
+        g = np.zeros((0, 1))
+        a_hat = np.zeros((0, self._ad))
+        if m or w_own.size:
+            a_hat = pick_actions(self.memory, nxt[rows], self.next_action) if m else a_hat
+            ids, g = self.memory.smooth(
+                np.concatenate([nxt[rows], obs_q, obs_w[w_own]]),
+                np.concatenate([a_hat, act_q, act_w[w_own]]))
+        q_next = smoothed_values(self.memory, ids[:nq], g[:nq])
+        td = bellman_target(r[:nq], p[:nq], q_next, self.gamma) - smoothed_values(
+            self.memory, ids[m:m + nq], g[m:m + nq])
+        t1 = time.perf_counter()
+        self.stats.backup_s += t1 - t0
+        if changes is not None:
+            total = np.zeros(obs_w.shape[0])
+            if w_out.size:
+                k = nq + w_out
+                total[w_out] = priority_terms(
+                    self.memory, self.model, obs[k], act[k], nxt[k], p[k], a_hat[nq:],
+                    ids[nq:m], g[nq:m], gamma=self.gamma, changed_ids=changes[0],
+                    delta_q=changes[1], delta_theta=dtheta, model_term=self.model_term,
+                    rng=self.rng, n_samples=self.n_score_samples,
+                    change=None if dtheta is None else MeanNext(
+                        *(np.asarray(x)[w_out] for x in self._change))).total
+            if w_own.size:
+                total[w_own] -= q_change_term(g[m + nq:], ids[m + nq:], changes[0],
+                                              changes[1], 1.0)
+            self._push(obs_w, act_w, np.abs(total))
+            self.stats.priority_s += time.perf_counter() - t1
+        return nxt[:nq], r[:nq], p[:nq], q_next, td
+
+    def _select(self, td: FloatArray, size: int) -> NDArray[np.int64]:
+        """The popped rows to back up, by their verified priority ``min(priority, |δ|)``.
+
+        The queued priority estimates how much the TD error changed since the cell was
+        scored; ``|δ|`` is the actual error now. An actual error below the estimate means the
+        change was already absorbed (a sibling's backup fixed it): the estimate is stale. An
+        actual error above it holds older or irreducible error (a value discontinuity the
+        smoother cannot fit), which the recent changes do not explain and more backups will
+        not remove: ranking by ``|δ|`` alone would spend the planning there and drag the
+        values around it. The ``size`` best at or above the threshold are backed up; the
+        other live rows go back with their verified priority; the rest are dropped
+        (``stale_pops``).
+        """
+        mag = np.minimum(np.abs(td), self._last_priority)
+        order = np.argsort(-mag, kind="stable")
+        live = order[mag[order] >= self.queue.threshold]
+        keep, back = live[:size], live[size:]
+        self.stats.stale_pops += mag.size - live.size
+        if back.size:
+            self.queue.push_batch(self._last_popped[back], mag[back])
+        out: NDArray[np.int64] = keep
+        return out
+
+    # -- pieces --------------------------------------------------------------------------
+
+    def _none(self) -> tuple[FloatArray, FloatArray]:
+        return np.zeros((0, self._od)), np.zeros((0, self._ad))
+
+    def _pop(self, n: int) -> tuple[FloatArray, FloatArray]:
+        """Pop the top ``n`` queued ψ (their points and priorities are kept for a re-push)."""
+        if n == 0:
+            self._last_popped, self._last_priority = np.zeros((0, self.memory.dim)), np.zeros(0)
+            return self._none()
+        pts, self._last_priority = self.queue.pop_batch(n)
+        self._last_popped = pts
+        self.stats.popped += pts.shape[0]
+        self.stats.verify_passes += 1
+        psi = self._scaler.inverse_transform(pts)
+        return psi[:, : self._od], psi[:, self._od:]
+
+    def _candidates(self, changes: _Changes) -> tuple[FloatArray, FloatArray]:
+        """``W = PickRandomPsi ∪ UseMCMCForPsi(states)`` of the paper's update-priorities,
+        plus (with ``own_change``) the ``n_neighbours`` most changed instances themselves."""
+        t0 = time.perf_counter()
+        parts = [self.candidates.draw(self.n_random, self.rng)] if self.n_random else []
+        if self.n_predecessors and getattr(self.model, "is_fitted", True):
+            parts.append(self._predecessors(changes[2]))
+        if self.own_change and self.n_neighbours and changes[0].size:
+            top = changes[0][np.argsort(-np.abs(changes[1]))[: self.n_neighbours]]
+            psi = self._scaler.inverse_transform(self.memory.points_[np.unique(top)])
+            parts.append((psi[:, : self._od], psi[:, self._od:]))
+        out = (np.concatenate([q[0] for q in parts]), np.concatenate([q[1] for q in parts])) \
+            if parts else self._none()
+        self.stats.candidates_s += time.perf_counter() - t0
+        return out
+
+    def _predecessors(self, states: FloatArray) -> tuple[FloatArray, FloatArray]:
+        model = self.model
+        sd = np.sqrt([model.noise_var_[n] for n in model.structure.next_state_nodes])
+        sigma = widened_sigma(sd, self.memory.tau, self.candidates.states.range)
+        prior = self.candidates.states
+        return self.predecessors.sample(
+            states, self.n_predecessors, lambda s, a: model.mean_next(s, a)[0], sigma,
+            prior.mean, prior.std, self.candidates.act_low, self.candidates.act_high, self.rng)
+
+    def _near(self, obs: FloatArray, act: FloatArray | None,
+              changed_ids: NDArray[np.int64]) -> NDArray[np.bool_]:
+        """Rows within the smoother's reach of a changed instance: in state coordinates for
+        outcomes (``act`` None; a lower bound of the ψ distance), in ψ for candidates'
+        own points. Only those rows have a Q-change (or own-change) term."""
+        ch = np.unique(changed_ids)
+        if ch.size == 0:
+            return np.zeros(obs.shape[0], dtype=bool)
+        x = obs if act is None else np.concatenate([obs, act], axis=1)
+        dims = x.shape[1]
+        z = (x - self._scaler.low[:dims]) * self._scaler.scale[:dims]
+        pts = self.memory.points_[ch, :dims]
+        # |z − p|² = |z|² + |p|² − 2 z·p: one matrix product instead of an (m, c, d) array
+        d2 = (z * z).sum(axis=1)[:, None] + (pts * pts).sum(axis=1)[None, :] - 2.0 * z @ pts.T
+        out: NDArray[np.bool_] = (d2.min(axis=1) <= self._reach2 * (1.0 + 1e-9) + 1e-12)
+        return out
+
+    def _model_moves(self, delta_theta: Mapping[str, FloatArray], obs: FloatArray,
+                     act: FloatArray) -> NDArray[np.bool_]:
+        """Candidates whose model terms may reach the threshold (a screen).
+
+        ``|Δr̂| + γ|Δp|·max|Q| + γ‖Δμ‖·G`` with ``Δμ`` in scaled units and ``G = 2 (max Q −
+        min Q)/τ`` (the whole value range over half a kernel width, steeper than the values
+        vary in practice) stands in for the model terms, so that a converged model's tiny Δθ
+        costs no memory query. The mean change is kept for :meth:`_evaluate`.
+        """
+        change = self.model.mean_change(delta_theta, obs, act)
+        self._change = change
+        vals = self.memory.values_
+        q_max = float(np.max(np.abs(vals), initial=abs(self.memory.q0)))
+        spread = float(np.ptp(vals)) if vals.size else 0.0
+        dmu = np.asarray(change.next_obs) * self._scaler.scale[: self._od]
+        bound = (np.abs(change.reward) + self.gamma * np.abs(change.p_terminated) * q_max
+                 + self.gamma * np.sqrt((dmu**2).sum(axis=1)) * 2.0 * spread / self.memory.tau)
+        moves: NDArray[np.bool_] = bound >= self.queue.threshold
+        return moves
+
+    def _push(self, obs: FloatArray, act: FloatArray, priority: FloatArray) -> None:
+        if priority.size:
+            self.queue.push_batch(self._scaler.transform(np.concatenate([obs, act], axis=1)),
+                                  priority)
+        self.stats.priority_evals += priority.size
+        self.stats.queue_pushed += int(np.count_nonzero(priority >= self.queue.threshold))
+
+    def extra_stats(self) -> dict[str, Any]:
+        """Queue length and the predecessor sampler's acceptance rate."""
+        return {"queue_len": len(self.queue), "mcmc_accept": self.predecessors.accept_rate_}
+
+
+__all__ = ["PrioritizedPlanner"]

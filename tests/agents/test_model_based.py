@@ -1,0 +1,183 @@
+"""Tests of the model-based agent, ``DoModelBasedRL`` (paper §4): ps, dyna, lookahead."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import lazyrl  # noqa: F401  (registers the envs)
+from lazyrl.agents import make_agent
+from lazyrl.agents.base import BaseAgent
+from lazyrl.agents.model_based import ModelBasedAgent
+from lazyrl.model import structure_for
+
+CC = "lazyrl/CartCentering-v0"
+
+
+@pytest.fixture
+def env() -> gym.Env:
+    return gym.make(CC)
+
+
+@pytest.mark.parametrize(
+    ("name", "planner"), [("ps", "prioritized"), ("dyna", "random"), ("lookahead", "lookahead")]
+)
+def test_registered_agents_preset_the_planner(env: gym.Env, name: str, planner: str) -> None:
+    agent = make_agent(name, env, seed=0)
+    assert isinstance(agent, ModelBasedAgent) and agent.planner_name == planner
+    with pytest.raises(ValueError, match="planner"):
+        make_agent(name, env, seed=0, planner="random")
+    with pytest.raises(ValueError, match="no parameter"):
+        make_agent(name, env, seed=0, backups=3)
+
+
+@pytest.mark.parametrize("name", ["ps", "dyna"])
+def test_each_real_step_spends_exactly_the_backup_budget(env: gym.Env, name: str) -> None:
+    agent = make_agent(name, env, seed=1, backups_per_step=7, batch_backups=3, plan_after=4)
+    agent.learn(env, 2)
+    steps = sum(r["length"] for r in agent.history_)
+    planned_steps = steps - 3  # the model learns from 4 transitions before planning starts
+    assert sum(r["backups"] for r in agent.history_) == 7 * planned_steps
+    assert agent.n_backups_ == 7 * planned_steps
+
+
+def test_lookahead_never_exceeds_the_budget(env: gym.Env) -> None:
+    agent = make_agent("lookahead", env, seed=1, backups_per_step=10, lookahead_depth=4)
+    agent.learn(env, 2)
+    steps = sum(r["length"] for r in agent.history_)
+    assert 0 < sum(r["backups"] for r in agent.history_) <= 10 * steps
+
+
+def test_trial_records_hold_the_planning_statistics(env: gym.Env) -> None:
+    agent = make_agent("ps", env, seed=2, backups_per_step=5)
+    agent.learn(env, 2)
+    rec = agent.history_[-1]
+    for key in (
+        "backups",
+        "fallback_share",
+        "priority_evals",
+        "queue_len",
+        "mcmc_accept",
+        "plan_s",
+        "priority_s",
+        "candidates_s",
+        "backup_s",
+        "act_s",
+        "model_s",
+        "plan_ms_per_step",
+        "instances",
+        "stale_pops",
+    ):
+        assert key in rec, key
+    assert rec["backups"] > 0 and rec["priority_evals"] > 0 and rec["queue_len"] > 0
+    assert 0.0 <= rec["fallback_share"] <= 1.0
+    assert rec["plan_s"] >= rec["priority_s"] and rec["plan_s"] > 0
+
+
+def test_the_mcmc_predecessor_sampler_reports_its_acceptance(env: gym.Env) -> None:
+    agent = make_agent("ps", env, seed=2, backups_per_step=2, predecessors="mcmc")
+    agent.learn(env, 1)
+    assert 0.0 < agent.history_[-1]["mcmc_accept"] < 1.0
+
+
+def test_a_zero_budget_learns_like_kr_q_plus_a_model(env: gym.Env) -> None:
+    kr = make_agent("kr-q", env, seed=3)
+    mb = make_agent("dyna", env, seed=3, backups_per_step=0)
+    kr.learn(env, 2)
+    mb.learn(env, 2)
+    assert [r["return"] for r in kr.history_] == [r["return"] for r in mb.history_]
+    np.testing.assert_array_equal(kr.memory.values_, mb.memory.values_)
+    assert mb.model.n_updates_ == sum(r["length"] for r in mb.history_)
+    assert all(r["backups"] == 0 for r in mb.history_)
+
+
+def test_a_zero_millisecond_budget_plans_nothing(env: gym.Env) -> None:
+    agent = make_agent("ps", env, seed=3, backups_per_step=None, ms_per_step=0.0)
+    agent.learn(env, 1)
+    assert agent.history_[-1]["backups"] == 0
+
+
+def test_bad_parameters_raise(env: gym.Env) -> None:
+    with pytest.raises(ValueError, match="budget"):
+        ModelBasedAgent(env, backups_per_step=None, ms_per_step=None)
+    with pytest.raises(ValueError, match="planner"):
+        ModelBasedAgent(env, planner="greedy")
+    with pytest.raises(ValueError, match="next_action"):
+        ModelBasedAgent(env, next_action="best")
+    with pytest.raises(ValueError, match="model_term"):
+        ModelBasedAgent(env, model_term="exact")
+    with pytest.raises(ValueError, match="ms_per_step"):
+        ModelBasedAgent(env, ms_per_step=-1.0)
+    with pytest.raises(TypeError, match="structure"):
+        ModelBasedAgent(env, structure="x' = x + v")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="predecessors"):
+        ModelBasedAgent(env, predecessors="exact")
+
+
+def test_same_seed_same_learning(env: gym.Env) -> None:
+    def run() -> list[float]:
+        e = gym.make(CC)
+        agent = make_agent("ps", e, seed=11, backups_per_step=4)
+        agent.learn(e, 3)
+        return [r["return"] for r in agent.history_]
+
+    assert run() == run()
+
+
+def test_checkpoint_round_trip_continues_identically(env: gym.Env, tmp_path: object) -> None:
+    from pathlib import Path
+
+    agent = make_agent("ps", env, seed=5, backups_per_step=3)
+    agent.learn(env, 1)
+    path = agent.save(Path(str(tmp_path)) / "ps.pkl")
+    twin = ModelBasedAgent.load(path)
+    assert isinstance(twin, ModelBasedAgent)
+    obs = np.array([0.7, -0.2])
+    np.testing.assert_array_equal(twin.predict(obs), agent.predict(obs))
+    assert len(twin.planner.queue) == len(agent.planner.queue)
+
+
+def test_the_structure_defaults_to_the_env_s_and_a_generic_env_works() -> None:
+    env = gym.make(CC)
+    agent = make_agent("dyna", env, seed=0)
+    assert agent.model.structure == structure_for(env)
+    pend = gym.make("Pendulum-v1", max_episode_steps=30)
+    ps = make_agent("ps", pend, seed=0, backups_per_step=3)
+    assert isinstance(ps, BaseAgent)
+    ps.learn(pend, 1)
+    assert ps.history_[-1]["backups"] > 0
+    assert set(ps.model.structure.next_state_nodes) == {"next_x0", "next_x1", "next_x2"}
+
+
+# -- learning ------------------------------------------------------------------------------
+
+STARTS = [(p, 0.0) for p in (1.5, -1.5, 1.0, -1.0, 0.5, -0.5)]
+
+
+def _trials_to(name: str, seed: int, limit: int, **params: object) -> int:
+    """Trials until the greedy policy's normalized score from the fixed starts reaches 0.9
+    (DOMAINS.md §8.4); ``limit + 1`` if never."""
+    from lazyrl.experiments.evaluation import evaluate, normalized_score, zero_action_return
+
+    ev = gym.make(CC)
+    r_zero = float(np.mean(zero_action_return(ev, STARTS)))
+    r_lqr = float(np.mean(evaluate(make_agent("lqr", ev), ev, STARTS)))
+    env = gym.make(CC)
+    agent = make_agent(name, env, seed=seed, **params)
+    for t in range(limit):
+        agent.learn(env, 1)
+        score = normalized_score(np.mean(evaluate(agent, ev, STARTS)), r_zero, r_lqr)
+        if score >= 0.9:
+            return t + 1
+    return limit + 1
+
+
+@pytest.mark.slow
+def test_ps_learns_cart_centering_in_fewer_trials_than_kr_q() -> None:
+    """CC-B, 10 backups per real step in one batch, simulated backups at α = 0.3 (measured
+    here: 9, 10, 8 trials against kr-q's 18, > 25, > 25)."""
+    ps = [_trials_to("ps", s, 20, batch_backups=10, plan_alpha=0.3) for s in range(3)]
+    kr = [_trials_to("kr-q", s, 40) for s in range(3)]
+    assert max(ps) <= 20, ps
+    assert np.median(ps) + 8 <= np.median(kr), (ps, kr)
