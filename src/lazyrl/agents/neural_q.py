@@ -11,11 +11,16 @@ the weights and calls them.
 
 Measured behaviour (CC-A, γ = 0.99): the network learns to keep the cart in the world but
 not to centre it — greedy returns from (±1, 0) of about −11 to −17 after 80 trials at ±1,
-against −10 for the zero action and −1.52 for the LQR. Its Q̂ errors (order 1, set by the
-−50 exit targets it has to fit with the same weights) are much larger than the spread of
-Q*(s, ·) over the actions, and the greedy search exploits its extrapolation at actions the
-data never covered. This is the baseline the paper's §2 argues against; the instance-based
-agents (``kr-q``, ``lwr-q``) keep each region's values apart.
+against −10 for the zero action and −1.52 for the LQR. The cause, measured by supervised
+fits of the exact discounted Q of the LQR policy: on LQR-plus-noise trajectories the 20
+units fit Q to an RMS error of 0.003 (and give an LQR-optimal greedy policy) once the 0.4 %
+of exit samples are left out, but only to 0.19–0.29 with them (greedy policies then fail).
+The −50 exit drop next to the ±1 starts is about 250 times the 0.2 spread of Q over the
+actions at (1, 0), and one small network cannot fit both. Learning rates (also per layer,
+which is the same as output scaling), initialisation, a grid-only action search and error
+clipping were tried; none beat the zero action. This is the baseline the paper's §2
+argues against; the instance-based agents (``kr-q``, ``lwr-q``) keep each region's values
+apart.
 """
 
 from __future__ import annotations
