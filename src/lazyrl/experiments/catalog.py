@@ -286,3 +286,5 @@ def _lqr_claims(run: Any) -> list[dict[str, Any]]:
 
 register_experiment("references", references_config, paper=True)
 register_experiment("fig1-forgetting", "lazyrl.experiments.figure1:config", paper=True)
+register_experiment("fig3-prioritized-sweeping", "lazyrl.experiments.figure3:config", paper=True)
+register_experiment("domains", "lazyrl.experiments.figure3:domains_config", paper=True)

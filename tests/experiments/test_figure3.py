@@ -1,0 +1,37 @@
+"""fig3-prioritized-sweeping and domains: configs and the trials-to-score statistic."""
+
+from __future__ import annotations
+
+import math
+
+from lazyrl.experiments.catalog import get_experiment
+from lazyrl.experiments.figure3 import CC_B, trials_to_score
+
+
+def test_trials_to_score_takes_the_first_evaluation_reaching_the_target():
+    rows = [
+        {"env": CC_B, "agent": "ps", "seed": 0, "trial": 1, "eval_score": 0.5},
+        {"env": CC_B, "agent": "ps", "seed": 0, "trial": 2, "eval_score": None},
+        {"env": CC_B, "agent": "ps", "seed": 0, "trial": 3, "eval_score": 0.95},
+        {"env": CC_B, "agent": "ps", "seed": 0, "trial": 4, "eval_score": 0.2},
+        {"env": CC_B, "agent": "ps", "seed": 1, "trial": 1, "eval_score": 0.89},
+        {"env": CC_B, "agent": "dyna", "seed": 0, "trial": 1, "eval_score": 1.0},
+    ]
+    assert trials_to_score(rows, CC_B, "ps", 0.9) == [3.0, math.inf]
+    assert trials_to_score(rows, CC_B, "dyna", 0.9) == [1.0]
+
+
+def test_configs():
+    fig3 = get_experiment("fig3-prioritized-sweeping")
+    labels = [a.label for a in fig3.agents]
+    assert labels[:4] == ["kr-q", "ps", "dyna", "lookahead"] and "ps-100" in labels
+    timed = [a for a in fig3.agents if "ms_per_step" in a.params]
+    assert {a.agent for a in timed} == {"ps", "dyna"}
+    assert len({a.params["ms_per_step"] for a in timed}) == 1
+    assert fig3.seeds == 10 and fig3.trials == 100 and fig3.eval_first == 20
+    domains = get_experiment("domains")
+    assert {e.label: e.trials for e in domains.envs} == {
+        "CartPole-v0": 100,
+        "LaneFollowing-v0": 50,
+        "Tailgating-v0": 30,
+    }
