@@ -49,6 +49,21 @@ def _check_knn(index, q, k, radius):
 @given(ops=st.lists(op, min_size=1, max_size=40), min_buffer=st.sampled_from([1, 2, 5]))
 def test_index_equals_brute_force(ops, min_buffer):
     index = NeighbourIndex(DIM, buffer_factor=0.5, min_buffer=min_buffer)
+    _run_ops(index, ops)
+
+
+@settings(max_examples=150, deadline=None)
+@given(ops=st.lists(op, min_size=1, max_size=60), min_buffer=st.sampled_from([1, 2, 3]),
+       growth=st.sampled_from([1.0, 2.0, 4.0]))
+def test_index_with_many_trees_equals_brute_force(ops, min_buffer, growth):
+    # no small-tree merging: every flush leaves a tree, merged only by the counter rule, so
+    # queries combine several trees with stale entries in any of them
+    index = NeighbourIndex(DIM, buffer_factor=0.5, min_buffer=min_buffer, growth=growth,
+                           merge_below=0)
+    _run_ops(index, ops)
+
+
+def _run_ops(index, ops):
     for o in ops:
         kind = o[0]
         live = np.flatnonzero(index.alive)
@@ -76,6 +91,12 @@ def test_index_equals_brute_force(ops, min_buffer):
             np.testing.assert_array_equal(ids, b_ids)
             np.testing.assert_array_equal(d2, b_d2)
         assert index.n == int(index.alive.sum())
+        q = np.array([0.3, 0.6, 0.5])
+        ids, d2 = index.ball(q, 0.4)  # the single-query ball (used by the memory's searches)
+        b_ids, b_d2 = _brute_radius(index.points, q[None], 0.4)
+        order = np.lexsort((ids, d2))
+        np.testing.assert_array_equal(ids[order], b_ids[0][b_ids[0] >= 0])
+        np.testing.assert_array_equal(d2[order], b_d2[0][b_ids[0] >= 0])
     _check_knn(index, [[0.5] * DIM, [0.0] * DIM], 4, None)
 
 
@@ -151,3 +172,20 @@ def test_bad_input_raises():
         index.query_knn([0.0, 0.0], 0)
     empty_ids, empty_d = index.query_knn([0.0, 0.0], 3)
     assert empty_ids.tolist() == [[-1, -1, -1]] and np.all(np.isinf(empty_d))
+
+
+def test_log_structured_trees_stay_few_and_exact():
+    rng = np.random.default_rng(4)
+    index = NeighbourIndex(3, min_buffer=16, buffer_factor=1.0, growth=4.0, merge_below=0)
+    index.add_batch(rng.random((4000, 3)))
+    for _ in range(3000):
+        index.add(rng.random(3))
+        assert index.n_trees <= 8  # sizes fall geometrically: O(log n) trees
+    for i in range(0, 7000, 97):  # stale entries in several trees
+        index.replace(i, rng.random(3))
+    q = rng.random((30, 3))
+    _check_knn(index, q, 20, 0.3)
+    _check_knn(index, q, 5, None)
+    clone = pickle.loads(pickle.dumps(index))  # trees rebuilt from their id sets
+    assert clone.n_trees == index.n_trees
+    _check_knn(clone, q, 20, 0.3)

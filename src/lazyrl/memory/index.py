@@ -1,16 +1,19 @@
 """Exact incremental nearest-neighbour index over scaled points (DESIGN.md "The instance memory").
 
-A static kd-tree (scipy's C++ ``cKDTree``) holds the bulk of the points; recent inserts wait in
-a small brute-force buffer; the tree is rebuilt over everything when the buffer passes a
-threshold growing as √n. With that threshold a rebuild (O(n log n)) happens every ~√n
-inserts, and a query costs one tree query plus a brute-force pass over ≤ √n buffered points.
+Static kd-trees (scipy's C++ ``cKDTree``, a log-structured set of them,
+:mod:`lazyrl.memory.trees`) hold the bulk of the points; recent inserts wait in a small
+brute-force buffer; when the buffer passes a threshold growing as √n it becomes a new tree,
+which merges with the younger trees like a counter's digits. A query costs one call per tree
+(two or three) plus a vectorised pass over ≤ √n buffered points; an insert costs amortised
+O(log² n) (about ten points rebuilt per insert at a million points, where rebuilding one tree
+over everything every √n inserts cost ~250 µs per insert).
 
 Exactness. Every candidate's squared distance is recomputed in numpy by one formula
-(:func:`sq_distances`), so the tree's own rounding never decides an order; results are sorted
+(:func:`sq_distances`), so the trees' own rounding never decides an order; results are sorted
 by (distance, id), ties broken by the smaller id; a row whose k-th neighbour might tie with a
-point the tree did not return is redone with a ball query. The answers therefore equal a
+point the trees did not return is redone with a ball query. The answers therefore equal a
 brute-force search (:func:`brute_force_knn`) exactly, across any sequence of inserts,
-replacements, removals and rebuilds (tested with hypothesis).
+replacements, removals, merges and rebuilds (tested with hypothesis).
 
 Ids are slot numbers: :meth:`NeighbourIndex.add` returns the next slot, :meth:`replace` moves
 a slot's point (the memory's eviction reuses the slot of the evicted instance), and
@@ -24,51 +27,13 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
+from lazyrl.memory.distances import IntArray, brute_force_knn, select_sorted, sq_distances
+from lazyrl.memory.trees import StaticTree, TreeSet
 from lazyrl.types import FloatArray
 
-IntArray = NDArray[np.int64]
-_REL = 1e-9  # slack between the tree's distances and numpy's (both exact to ~1e-16)
-
-
-def sq_distances(points: FloatArray, q: FloatArray) -> FloatArray:
-    """Squared Euclidean distances ``Σ_j (points[..., j] − q[..., j])²`` (broadcasting).
-
-    The one formula every query path uses, so that equal inputs give bit-equal distances.
-    Accumulated coordinate by coordinate (faster here than a reduction over a short last
-    axis).
-    """
-    acc = np.subtract(points[..., 0], q[..., 0])
-    acc *= acc
-    for j in range(1, points.shape[-1]):
-        x = np.subtract(points[..., j], q[..., j])
-        x *= x
-        acc += x
-    return acc
-
-
-def brute_force_knn(
-    points: FloatArray, q: FloatArray, k: int, radius: float | None = None
-) -> tuple[IntArray, FloatArray]:
-    """Reference k-nearest search: ids ``(m, k)`` (−1 padded) and squared distances.
-
-    Sorted by (distance, id); only points with distance ≤ ``radius`` count. Rows of
-    ``points`` holding ``inf`` (removed slots) never match.
-    """
-    qb = np.atleast_2d(np.asarray(q, dtype=np.float64))
-    d2 = sq_distances(points[None, :, :], qb[:, None, :]) if len(points) else np.zeros((len(qb), 0))
-    if radius is not None:
-        d2 = np.where(d2 <= radius * radius, d2, np.inf)
-    ids = np.broadcast_to(np.arange(d2.shape[1]), d2.shape)
-    order = np.lexsort((ids, d2), axis=-1)[:, :k]
-    d2s = np.take_along_axis(d2, order, axis=1)
-    out = np.where(np.isfinite(d2s), order, -1)
-    pad = k - out.shape[1]
-    if pad > 0:
-        out = np.pad(out, ((0, 0), (0, pad)), constant_values=-1)
-        d2s = np.pad(d2s, ((0, 0), (0, pad)), constant_values=np.inf)
-    return out.astype(np.int64), d2s
+__all__ = ["IntArray", "NeighbourIndex", "brute_force_knn", "sq_distances"]
+_REL = 1e-9  # slack between the trees' distances and numpy's (both exact to ~1e-16)
 
 
 class NeighbourIndex:
@@ -79,21 +44,29 @@ class NeighbourIndex:
     dim : int
         Dimension of the points.
     buffer_factor : float
-        The buffer is merged into the tree when it holds more than
-        ``max(min_buffer, buffer_factor · √n)`` points.
+        The buffer becomes a tree when it holds more than
+        ``max(min_buffer, buffer_factor · √n)`` points; a tree with more stale entries than
+        that is rebuilt.
     min_buffer : int
-        Smallest rebuild threshold.
+        Smallest buffer threshold.
     leafsize : int
         ``cKDTree`` leaf size.
+    growth, merge_below : float, int
+        The trees' merge rule (:class:`lazyrl.memory.trees.TreeSet`): the youngest two merge
+        while the younger holds at least ``1/growth`` of the older's points or both together
+        at most ``merge_below``. Large values mean fewer trees (cheaper queries) and more
+        rebuilding (dearer inserts).
 
     Notes
     -----
-    DESIGN.md "The instance memory"; STYLE.md 16 (no Python loop over points: queries are one
-    tree call plus vectorised numpy for the whole batch).
+    DESIGN.md "The instance memory" (a static tree plus a buffer, "or a log-structured set of
+    trees"); STYLE.md 16 (no Python loop over points: queries are one call per tree plus
+    vectorised numpy for the whole batch).
     """
 
     def __init__(
-        self, dim: int, *, buffer_factor: float = 2.0, min_buffer: int = 64, leafsize: int = 16
+        self, dim: int, *, buffer_factor: float = 2.0, min_buffer: int = 64, leafsize: int = 16,
+        growth: float = 8.0, merge_below: int = 16384,
     ) -> None:
         if int(dim) < 1:
             raise ValueError(f"dim must be >= 1, got {dim!r}")
@@ -101,29 +74,28 @@ class NeighbourIndex:
             raise ValueError(f"buffer_factor must be > 0, got {buffer_factor!r}")
         if int(min_buffer) < 1:
             raise ValueError(f"min_buffer must be >= 1, got {min_buffer!r}")
+        if not float(growth) >= 1 or int(merge_below) < 0:
+            raise ValueError(f"need growth >= 1 and merge_below >= 0, got {growth!r}, "
+                             f"{merge_below!r}")
         self.dim = int(dim)
         self.buffer_factor = float(buffer_factor)
         self.min_buffer = int(min_buffer)
         self.leafsize = int(leafsize)
+        self._trees = TreeSet(growth, merge_below, leafsize)
         self._init_storage(64)
-        self.n_rebuilds = 0
 
     # -- storage -------------------------------------------------------------------------
 
     def _init_storage(self, cap: int) -> None:
         self._pts = np.full((cap + 1, self.dim), np.inf)  # row −1: the "no point" sentinel
         self._alive = np.zeros(cap + 1, dtype=bool)
-        self._in_tree = np.zeros(cap + 1, dtype=bool)
-        self._in_tree[-1] = True  # so that the sentinel id −1 is never masked as stale
+        self._trees.grow(cap)
         self._size = 0
         self._n_alive = 0
-        self._tree: Any = None
-        self._tree_map = np.full(1, -1, dtype=np.int64)
-        self._n_tree = 0
-        self._tree_dead = 0
         self._buf_ids = np.zeros(0, dtype=np.int64)
         self._buf_pts = np.zeros((0, self.dim))  # contiguous copy of the buffered points
         self._nb = 0
+        self._limit = self.min_buffer  # the buffer threshold, refreshed on each flush
 
     def _grow(self, need: int) -> None:
         cap = self._pts.shape[0] - 1
@@ -134,10 +106,8 @@ class NeighbourIndex:
         pts[: self._size] = self._pts[: self._size]
         alive = np.zeros(new_cap + 1, dtype=bool)
         alive[: self._size] = self._alive[: self._size]
-        in_tree = np.zeros(new_cap + 1, dtype=bool)
-        in_tree[: self._size] = self._in_tree[: self._size]
-        in_tree[-1] = True
-        self._pts, self._alive, self._in_tree = pts, alive, in_tree
+        self._pts, self._alive = pts, alive
+        self._trees.grow(new_cap)
 
     def _buffer_push(self, ids: IntArray) -> None:
         need = self._nb + ids.size
@@ -163,9 +133,15 @@ class NeighbourIndex:
     def _threshold(self) -> int:
         return max(self.min_buffer, int(self.buffer_factor * math.sqrt(max(self._n_alive, 1))))
 
-    def _maybe_rebuild(self) -> None:
-        if self._nb > self._threshold() or self._tree_dead > self._threshold():
-            self.rebuild()
+    def _flush(self) -> None:
+        """Turn the buffer into a tree (merging trees by the counter rule)."""
+        self._trees.push(self._buf_ids[: self._nb].copy(), self._pts)
+        self._nb = 0
+        self._limit = self._threshold()
+
+    def _after_detach(self, t: StaticTree | None) -> None:
+        if t is not None and t.dead > self._threshold():
+            self._trees.compact(t, self._pts)
 
     # -- public state ----------------------------------------------------------------------
 
@@ -194,22 +170,22 @@ class NeighbourIndex:
         """Points waiting in the brute-force buffer."""
         return self._nb
 
+    @property
+    def n_trees(self) -> int:
+        """Number of static trees."""
+        return len(self._trees.trees)
+
+    @property
+    def n_rebuilds(self) -> int:
+        """Trees built so far (buffer flushes, merges, compactions, full rebuilds)."""
+        return self._trees.n_builds
+
     def rebuild(self) -> None:
-        """Rebuild the tree over all live points and empty the buffer."""
+        """Rebuild one tree over all live points and empty the buffer."""
         live = np.flatnonzero(self._alive[: self._size]).astype(np.int64)
-        self._in_tree[: self._size] = False
-        self._in_tree[live] = True
-        if live.size:
-            self._tree = cKDTree(
-                self._pts[live], leafsize=self.leafsize, balanced_tree=False, compact_nodes=False
-            )
-        else:
-            self._tree = None
-        self._tree_map = np.append(live, -1)
-        self._n_tree = int(live.size)
-        self._tree_dead = 0
+        self._trees.reset(live, self._pts)
         self._nb = 0
-        self.n_rebuilds += 1
+        self._limit = self._threshold()
 
     def _check_points(self, points: ArrayLike, name: str) -> FloatArray:
         p = np.asarray(points, dtype=np.float64)
@@ -226,21 +202,25 @@ class NeighbourIndex:
         p = self._check_points(point, "point")
         if p.shape[0] != 1:
             raise ValueError(f"add takes one point, got {p.shape[0]}; use add_batch")
-        return int(self.add_batch(p)[0])
+        return self._add_one(p[0])
 
     def add_batch(self, points: ArrayLike) -> IntArray:
-        """Insert ``(n, dim)`` points; return their ids. A large batch triggers one rebuild."""
+        """Insert ``(n, dim)`` points; return their ids. A large batch becomes one tree."""
         p = self._check_points(points, "points")
         start = self._size
         ids = np.arange(start, start + p.shape[0], dtype=np.int64)
         self._grow(start + p.shape[0])
         self._pts[start : start + p.shape[0]] = p
         self._alive[ids] = True
-        self._in_tree[ids] = False
         self._size += p.shape[0]
         self._n_alive += p.shape[0]
-        self._buffer_push(ids)
-        self._maybe_rebuild()
+        if p.shape[0] > self._threshold():  # straight into a tree
+            self._trees.push(ids, self._pts)
+            self._limit = self._threshold()
+        else:
+            self._buffer_push(ids)
+            if self._nb > self._limit:
+                self._flush()
         return ids
 
     def _add_one(self, p: FloatArray) -> int:
@@ -250,7 +230,6 @@ class NeighbourIndex:
             self._grow(i + 1)
         self._pts[i] = p
         self._alive[i] = True
-        self._in_tree[i] = False
         self._size = i + 1
         self._n_alive += 1
         nb = self._nb
@@ -260,8 +239,8 @@ class NeighbourIndex:
             self._buf_ids[nb] = i
             self._buf_pts[nb] = p
             self._nb = nb + 1
-        if self._nb > self.min_buffer and self._nb > self._threshold():
-            self.rebuild()
+        if self._nb > self._limit:
+            self._flush()
         return i
 
     def replace(self, i: int, point: ArrayLike) -> None:
@@ -269,26 +248,25 @@ class NeighbourIndex:
         i = self._check_id(i)
         p = self._check_points(point, "point")[0]
         self._pts[i] = p
-        if self._in_tree[i]:
-            self._in_tree[i] = False
-            self._tree_dead += 1
+        t = self._trees.detach(i)
+        if t is not None:
             self._buffer_push(np.array([i], dtype=np.int64))
+            self._after_detach(t)
+            if self._nb > self._limit:
+                self._flush()
         else:
             self._buf_pts[np.flatnonzero(self._buf_ids[: self._nb] == i)] = p
-        self._maybe_rebuild()
 
     def remove(self, i: int) -> None:
         """Remove the live point ``i``; its slot stays empty."""
         i = self._check_id(i)
-        if self._in_tree[i]:
-            self._in_tree[i] = False
-            self._tree_dead += 1
-        else:
+        t = self._trees.detach(i)
+        if t is None:
             self._buffer_drop(i)
         self._alive[i] = False
         self._pts[i] = np.inf
         self._n_alive -= 1
-        self._maybe_rebuild()
+        self._after_detach(t)
 
     def _check_id(self, i: int) -> int:
         j = int(i)
@@ -306,7 +284,8 @@ class NeighbourIndex:
         Returns
         -------
         ids : (m, K) int array
-            The tree's ``k`` nearest (within ``radius``) plus every buffered point; −1 pads.
+            Each tree's ``k`` nearest (within ``radius``) plus the buffered points that can
+            matter; −1 pads.
         d2 : (m, K) array
             Their squared distances (``inf`` for padding, stale entries and points beyond
             ``radius``).
@@ -322,22 +301,23 @@ class NeighbourIndex:
         r2 = np.inf if radius is None else float(radius) ** 2
         bound2 = np.full(m, r2)
         lim2 = bound2
-        ids = np.full((m, 0), -1, dtype=np.int64)
-        d2 = np.zeros((m, 0))
-        if self._n_tree:
-            kt = min(int(k) + self._tree_dead, self._n_tree)
-            ub = np.inf if radius is None else float(radius) * (1 + _REL)
-            dist, ii = self._tree.query(qb, k=kt, distance_upper_bound=ub)
+        parts = []
+        ub = np.inf if radius is None else float(radius) * (1 + _REL)
+        for t in self._trees.trees:
+            kt = min(int(k) + t.dead, t.n)
+            dist, ii = t.tree.query(qb, k=kt, distance_upper_bound=ub)
             dist = dist.reshape(m, kt)
-            ids = self._tree_map[ii.reshape(m, kt)]
-            if self._tree_dead:
-                ids = np.where(self._in_tree[ids], ids, -1)
-            if kt < self._n_tree:  # the tree may hold more points past its last answer
+            parts.append(self._trees.valid(t, t.map[ii.reshape(m, kt)]))
+            if kt < t.n:  # the tree may hold more points past its last answer
                 last = dist[:, -1]
-                lim2 = np.minimum(last * last * (1 + _REL), r2)
+                lim2 = np.minimum(last * last * (1 + _REL), lim2)
                 last = last * (1 - _REL)
                 bound2 = np.minimum(last * last, bound2)
+        if parts:
+            ids = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
             d2 = sq_distances(self._pts[ids], qb[:, None, :])
+        else:
+            ids, d2 = np.full((m, 0), -1, dtype=np.int64), np.zeros((m, 0))
         if self._nb:
             # only buffered points inside some row's reach can matter (bound2 is unchanged)
             bd2 = sq_distances(self._buf_pts[None, : self._nb], qb[:, None, :])
@@ -349,6 +329,28 @@ class NeighbourIndex:
         if radius is not None and mask_radius:
             d2[d2 > r2] = np.inf
         return ids, d2, bound2
+
+    def ball(self, q: FloatArray, r: float) -> tuple[IntArray, FloatArray]:
+        """All live points within ``r`` (inclusive) of one validated query ``q (dim,)``:
+        unsorted ids and their squared distances (:func:`sq_distances`)."""
+        ids = self.ball_superset(q, r)
+        d2 = sq_distances(self._pts[ids], q)
+        keep = d2 <= float(r) * float(r)
+        if not keep.all():
+            ids, d2 = ids[keep], d2[keep]
+        return ids, d2
+
+    def ball_superset(self, q: FloatArray, r: float) -> IntArray:
+        """Unsorted ids of all live points within ``r`` of one validated query ``q (dim,)``,
+        and possibly a few more up to ``r · (1 + 1e-9)``: one ball query per tree and one
+        vectorised pass over the buffer. The memory's state candidate sets
+        (:mod:`lazyrl.memory.candidates`) are gathered this way."""
+        ids = self._trees.ball(q, float(r) * (1 + _REL))
+        if self._nb:
+            bd2 = sq_distances(self._buf_pts[: self._nb], q)
+            r2 = float(r) * float(r) * (1 + 4 * _REL)
+            ids = np.concatenate((ids, self._buf_ids[: self._nb][bd2 <= r2]))
+        return ids
 
     def query_knn(
         self, q: ArrayLike, k: int, radius: float | None = None, *, squared: bool = False
@@ -375,7 +377,7 @@ class NeighbourIndex:
         k = int(k)
         qb = self._check_points(q, "q")
         ids, d2, bound2 = self.candidates(qb, k + 1, radius)
-        ids_s, d2_s = _select(ids, d2, k)
+        ids_s, d2_s = select_sorted(ids, d2, k)
         # a row is exact when its k-th distance lies inside the completeness bound
         last = d2_s[:, -1]
         redo = np.flatnonzero(np.isfinite(last) & (last > bound2))
@@ -388,14 +390,12 @@ class NeighbourIndex:
         self, q: FloatArray, k: int, r: float, radius: float | None
     ) -> tuple[IntArray, FloatArray]:
         """Exact k-nearest of one query from every point within ``r`` (the tie fallback)."""
-        ii = np.asarray(self._tree.query_ball_point(q, r * (1 + _REL)), dtype=np.int64)
-        ids_t = self._tree_map[ii]
-        ids_t = ids_t[self._in_tree[ids_t]]
+        ids_t = self._trees.ball(q, r * (1 + _REL))
         ids = np.concatenate([ids_t, self._buf_ids[: self._nb]])[None, :]
         d2 = sq_distances(self._pts[ids], q[None, None, :])
         if radius is not None:
             d2[d2 > float(radius) ** 2] = np.inf
-        out_ids, out_d2 = _select(ids, d2, k)
+        out_ids, out_d2 = select_sorted(ids, d2, k)
         return out_ids[0], out_d2[0]
 
     def query_radius(
@@ -408,19 +408,16 @@ class NeighbourIndex:
         qb = self._check_points(q, "q")
         m = qb.shape[0]
         parts = []
-        if self._n_tree:
-            lists = self._tree.query_ball_point(qb, float(r) * (1 + _REL), return_sorted=False)
+        for t in self._trees.trees:
+            lists = t.tree.query_ball_point(qb, float(r) * (1 + _REL), return_sorted=False)
             lens = np.fromiter((len(x) for x in lists), dtype=np.int64, count=m)
             width = int(lens.max()) if m else 0
             flat = np.fromiter((i for x in lists for i in x), dtype=np.int64, count=lens.sum())
             cols = np.arange(width)[None, :]
             mask = cols < lens[:, None]
-            tree_pos = np.full((m, width), self._n_tree, dtype=np.int64)
+            tree_pos = np.full((m, width), t.n, dtype=np.int64)
             tree_pos[mask] = flat
-            ids_t = self._tree_map[tree_pos]
-            if self._tree_dead:
-                ids_t = np.where(self._in_tree[ids_t], ids_t, -1)
-            parts.append(ids_t)
+            parts.append(self._trees.valid(t, t.map[tree_pos]))
         if self._nb:
             parts.append(np.broadcast_to(self._buf_ids[: self._nb], (m, self._nb)))
         if not parts:
@@ -428,32 +425,12 @@ class NeighbourIndex:
         ids = np.concatenate(parts, axis=1)
         d2 = sq_distances(self._pts[ids], qb[:, None, :])
         d2[d2 > float(r) ** 2] = np.inf
-        ids_s, d2_s = _select(ids, d2, ids.shape[1])
+        ids_s, d2_s = select_sorted(ids, d2, ids.shape[1])
         width = int(np.isfinite(d2_s).sum(axis=1).max()) if m else 0
         ids_s, d2_s = ids_s[:, :width], d2_s[:, :width]
         ids_s = np.where(np.isfinite(d2_s), ids_s, -1)
         return ids_s, (d2_s if squared else np.sqrt(d2_s))
 
-    def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()
-        state["_tree"] = None  # a tree is a cache of the points: rebuilt on load
-        return state
-
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
-        n_rebuilds = self.n_rebuilds
-        self.rebuild()
-        self.n_rebuilds = n_rebuilds
-
-
-def _select(ids: IntArray, d2: FloatArray, k: int) -> tuple[IntArray, FloatArray]:
-    """The ``k`` smallest of each row by (d2, id), padded with (−1, inf)."""
-    width = ids.shape[1]
-    key_ids = np.where(np.isfinite(d2), ids, np.iinfo(np.int64).max)
-    order = np.lexsort((key_ids, d2), axis=-1)[:, :k]
-    out_ids = np.take_along_axis(ids, order, axis=1)
-    out_d2 = np.take_along_axis(d2, order, axis=1)
-    if width < k:
-        out_ids = np.pad(out_ids, ((0, 0), (0, k - width)), constant_values=-1)
-        out_d2 = np.pad(out_d2, ((0, 0), (0, k - width)), constant_values=np.inf)
-    return np.where(np.isfinite(out_d2), out_ids, -1), out_d2
+        self._trees.restore(self._pts)  # trees are caches of the points: rebuilt on load
