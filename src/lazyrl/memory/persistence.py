@@ -1,0 +1,63 @@
+"""Saving, restoring and bulk-loading an :class:`~lazyrl.memory.InstanceQ`.
+
+A memory is its configuration plus the scaled points and values of its live instances
+(:func:`state_dict`); the indexes and caches are rebuilt from those (DESIGN.md "The instance
+memory"). Pickling keeps the ids (the trees are rebuilt on load, the caches dropped).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lazyrl.memory.index import IntArray
+
+if TYPE_CHECKING:
+    from lazyrl.memory.qfunction import InstanceQ
+
+
+def config(mem: InstanceQ) -> dict[str, Any]:
+    """Constructor arguments (bounds included) that rebuild an empty twin of ``mem``."""
+    return {
+        "obs_low": mem._obs_scaler.low.tolist(), "obs_high": mem._obs_scaler.high.tolist(),
+        "act_low": mem._act_scaler.low.tolist(), "act_high": mem._act_scaler.high.tolist(),
+        "smoother": mem.smoother, "kernel": mem.kernel, "tau": mem.tau, "k": mem.k,
+        "radius": mem.radius, "alpha": mem.alpha, "epsilon": mem.epsilon,
+        "min_distance": mem.min_distance, "q0": mem.q0, "ridge": mem.ridge,
+        "max_instances": mem.max_instances, "n_grid": mem.n_grid,
+        "grad_steps": mem.grad_steps, "prior_weight": mem.prior_weight,
+        "n_extra": mem.n_extra,
+    }
+
+
+def state_dict(mem: InstanceQ) -> dict[str, Any]:
+    """``{"config": ..., "points": (n, dim) scaled ψ, "values": (n,)}`` (copies)."""
+    live = np.flatnonzero(mem._psi.alive)
+    return {"config": config(mem), "points": mem._psi.points[live].copy(),
+            "values": mem._q[live].copy()}
+
+
+def add_instances(mem: InstanceQ, psi: ArrayLike, values: ArrayLike, scaled: bool) -> IntArray:
+    """Store many instances at once (no novelty test, no cap); returns their ids.
+
+    ``psi (n, obs_dim + act_dim)`` in original units (unit-box units when ``scaled``). A
+    batch larger than the insert buffer becomes one new tree in each index.
+    """
+    p = mem._rows(psi, mem.dim, "psi")
+    v = np.asarray(values, dtype=np.float64).reshape(-1)
+    if v.size != p.shape[0] or not np.isfinite(v).all():
+        raise ValueError(f"values must be {p.shape[0]} finite numbers, got {v.size}")
+    z = p if scaled else mem.scaler.transform(p)
+    ids = mem._psi.add_batch(z)
+    mem._state.add_batch(z[:, : mem.obs_dim])
+    need = mem._psi.size + 1
+    if need > mem._q.size:
+        grown = np.zeros(max(need, 2 * mem._q.size))
+        grown[: mem._q.size - 1] = mem._q[:-1]
+        mem._q = grown
+    mem._q[ids] = v
+    mem._drop_caches()
+    mem._reach2 = None
+    return ids
