@@ -11,9 +11,10 @@ box, built with one batched insertion), measured in one run:
 * SARSA step: what an agent does per real step (``greedy_action(s')``,
   ``predict(s', a')`` for the target, ``update(s, a, target)`` with novelty insertion), along
   a random-walk trajectory so that consecutive states are close, as in a real episode; the
-  memory grows by the insertions and the index rebuilds they trigger are included;
+  memory grows by the insertions and the tree builds they trigger are included; then the same
+  steps through the fused ``InstanceQ.sarsa_step``; wall clock and CPU time;
 * insert: one insertion into both indexes (ψ and state), amortised over enough insertions
-  to include rebuilds; and the rebuild time itself.
+  to include the trees' merges; and the time of one full rebuild of both indexes.
 
 Targets (the issue): a SARSA step ≤ 100 µs at 10k instances and ≤ 2× that at 1M.
 """
@@ -58,24 +59,35 @@ def _us(seconds: float) -> float:
     return round(seconds * 1e6, 1)
 
 
-def _sarsa_steps(mem: InstanceQ, steps: int, rng: np.random.Generator) -> tuple[float, float]:
-    """Mean µs per SARSA step along a random walk, and the share of steps that inserted."""
+def _sarsa_steps(mem: InstanceQ, steps: int, rng: np.random.Generator,
+                 fused: bool = False) -> tuple[float, float, float]:
+    """Mean seconds per SARSA step along a random walk (wall clock, and this process's CPU
+    time, which other load on a shared machine inflates less), and the share of steps that
+    inserted. ``fused``: one :meth:`InstanceQ.sarsa_step` call per step."""
     s = rng.random(DIM_S)
     a = rng.random(DIM_A)
     mem.greedy_action(s)
     inserted = 0
     noise_s = rng.normal(scale=0.02, size=(steps, DIM_S))
     noise_a = rng.normal(scale=0.1, size=(steps, DIM_A))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(steps):
         s2 = np.clip(s + noise_s[i], 0.0, 1.0)
-        a2, _ = mem.greedy_action(s2)
-        a2 = np.clip(a2 + noise_a[i], 0.0, 1.0)
         r = -float(s2 @ s2)
-        target = r + 0.99 * float(mem.predict(s2, a2)[0])
-        inserted += mem.update(s, a, target).inserted
+        if fused:
+            a_next, res = mem.sarsa_step(s, a, r, s2, False, 0.99,
+                                         lambda g, i=i: g + noise_a[i])  # clipped by the memory
+            assert a_next is not None  # not terminal
+            a2 = a_next
+            inserted += res.inserted
+        else:
+            a2, _ = mem.greedy_action(s2)
+            a2 = np.clip(a2 + noise_a[i], 0.0, 1.0)
+            target = r + 0.99 * float(mem.predict(s2, a2)[0])
+            inserted += mem.update(s, a, target).inserted
         s, a = s2, a2
-    return (time.perf_counter() - t0) / steps, inserted / steps
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return wall / steps, cpu / steps, inserted / steps
 
 
 def _insert_cost(mem: InstanceQ, count: int, rng: np.random.Generator) -> tuple[float, float]:
@@ -84,10 +96,10 @@ def _insert_cost(mem: InstanceQ, count: int, rng: np.random.Generator) -> tuple[
     none = np.zeros(0, dtype=np.int64)
     t0 = time.perf_counter()
     for i in range(count):
-        mem._insert(z[i : i + 1], 0.0, protect=none)
+        mem._insert(z[i], 0.0, protect=none)
     per = (time.perf_counter() - t0) / count
     t0 = time.perf_counter()
-    mem._psi.rebuild()
+    mem._psi.rebuild()  # everything into one tree per index (inserts merge smaller trees)
     mem._state.rebuild()
     return per, time.perf_counter() - t0
 
@@ -101,12 +113,12 @@ def _row(n: int, quick: bool, rng: np.random.Generator) -> dict[str, Any]:
 
     def single() -> None:
         i = state["i"] = (state["i"] + 1) % 1000
-        mem._cache, mem._scache = [], []
+        mem._drop_caches()
         mem.predict(q[i, :DIM_S], q[i, DIM_S:])
 
     def greedy() -> None:
         i = state["i"] = (state["i"] + 1) % 1000
-        mem._cache, mem._scache = [], []
+        mem._drop_caches()
         mem.greedy_action(q[i, :DIM_S])
 
     reps = 3 if quick else 5
@@ -123,7 +135,8 @@ def _row(n: int, quick: bool, rng: np.random.Generator) -> dict[str, Any]:
                           - _brute_predict(pts, vals, q[:50], k, r2, tau)))
     threshold = mem._psi._threshold()
     steps = 300 if quick else max(2000, 2 * threshold)
-    t_step, ins_rate = _sarsa_steps(mem, steps, rng)
+    t_step, c_step, ins_rate = _sarsa_steps(mem, steps, rng)
+    t_fused, c_fused, _ = _sarsa_steps(mem, steps, rng, fused=True)
     t_ins, t_rebuild = _insert_cost(mem, 200 if quick else max(1000, 2 * threshold), rng)
     return {
         "n": n,
@@ -134,6 +147,9 @@ def _row(n: int, quick: bool, rng: np.random.Generator) -> dict[str, Any]:
         "batch_brute_us_per_query": _us(t_bbatch),
         "greedy_us": _us(t_greedy),
         "sarsa_step_us": _us(t_step),
+        "sarsa_step_cpu_us": _us(c_step),
+        "sarsa_fused_us": _us(t_fused),
+        "sarsa_fused_cpu_us": _us(c_fused),
         "sarsa_steps": steps,
         "insert_rate": round(ins_rate, 3),
         "insert_us": _us(t_ins),
@@ -153,7 +169,11 @@ def run(quick: bool = False) -> dict[str, Any]:
         "(KR, Gaussian, tau=0.1, k=20 within 3 tau, 21-action grid + 5 neighbours' actions "
         "+ 3 refinement steps)",
         "sarsa_step = greedy_action(s') + predict(s', a') + update(s, a, target) with novelty "
-        "insertion, along a random walk; rebuilds triggered by its insertions are included",
+        "insertion, along a random walk; tree builds triggered by its insertions are included; "
+        "sarsa_fused = the same per step in one InstanceQ.sarsa_step call; *_cpu_us = this "
+        "process's CPU time (less inflated by other load than wall clock)",
+        "insert: amortised over enough insertions to include the trees' merges; rebuild_ms: one "
+        "full rebuild of both indexes (inserts no longer wait for one)",
         "brute force: numpy distances to all n points by BLAS, argpartition, kernel regression",
         "times are the best of several repeats (wall clock); other load on the machine "
         "inflates them",
