@@ -185,3 +185,30 @@ def test_too_small_candidate_sets_and_ties_fall_back_to_exact_answers():
                                        rtol=1e-10)
         assert mem.n_fallback_ >= before
     assert mem.n_fallback_ > 0  # the tie rows were redone by the ψ query
+
+
+def test_searches_do_not_depend_on_what_was_searched_before():
+    # many instances share the states (±0.5, 0, 2) exactly (ties among the nearest states),
+    # and searches come back to them after insertions: a warm memory (cached candidate and
+    # neighbour sets, refreshed) and a cold one (unpickled: caches dropped) answer alike
+    starts = np.array([[0.5, 0.0, 2.0], [-0.5, 0.0, 2.0]])
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        mem, _ = _memory(1500, seed=seed)
+        mem.add_instances(np.column_stack([np.repeat(starts, 40, axis=0),
+                                           rng.uniform(-1, 1, 80)]), rng.normal(size=80))
+        for r in range(30):
+            obs = starts[r % 2] if r % 3 else rng.uniform(OBS_LO, OBS_HI)
+            mem.greedy_action(obs)
+            mem.update(obs + rng.normal(scale=0.01, size=3), rng.uniform(-1, 1, 1),
+                       float(rng.normal()), insert="always")
+        fresh = pickle.loads(pickle.dumps(mem))
+        for r in range(30):
+            obs = starts[r % 2] if r % 3 else rng.uniform(OBS_LO, OBS_HI)
+            a_w, v_w = mem.greedy_action(obs)
+            a_f, v_f = fresh.greedy_action(obs)
+            np.testing.assert_array_equal(a_w, a_f)
+            assert v_w == v_f
+            assert mem.predict(obs, [0.3])[0] == fresh.predict(obs, [0.3])[0]
+            for m in (mem, fresh):
+                m.update(obs + 0.01, a_w, 0.5, insert="always")

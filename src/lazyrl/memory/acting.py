@@ -30,6 +30,7 @@ from lazyrl.memory.candidates import (
     kr_coefficients_at,
     kr_rows,
     load_values,
+    nearest_states,
     refresh,
 )
 from lazyrl.memory.learning import td_update
@@ -59,18 +60,23 @@ def _kr_kernel(mem: InstanceQ) -> Any:
 
 
 def candidates_at(mem: InstanceQ, zs: FloatArray, key: bytes) -> StateCandidates:
-    """The (cached, refreshed) candidate set of one scaled state ``zs``."""
-    for ck, cand in mem._cands:
-        if ck == key:
-            refresh(cand, mem._state._pts, mem._psi._pts, mem._psi.size, mem.obs_dim)
-            return cand
+    """The candidate set a search at the scaled state ``zs`` uses.
+
+    A cached set is reused only when a gather now would give the same set (no insertion
+    since, the same radius): a search's values sum over whole windows, so they then do not
+    depend on what was searched before (a pickled or fresh memory searches alike).
+    """
     if mem._reach2 is None:  # first search: size the set from the k-th ψ-distance here
         z = np.concatenate([zs, np.full(mem.act_dim, 0.5)])
         _, d2 = mem._psi.query_knn(z, mem.k, mem.radius * mem.tau, squared=True)
         mem._reach2 = min(mem._r2, 2.25 * float(d2[0, -1]))
-    cand = gather(mem._state, mem._psi._pts, zs, min(mem._r2, mem._reach2 * _MARGIN2),
-                  mem.obs_dim)
-    mem._cands = [*mem._cands[-1:], (key, cand)]
+    r2 = min(mem._r2, mem._reach2 * _MARGIN2)
+    for ck, cand in mem._cands:
+        if ck == key and cand.stamp == mem._psi.size and cand.r2 == r2:
+            return cand
+    cand = gather(mem._state, mem._psi._pts, zs, r2, mem.obs_dim)
+    others = [c for c in mem._cands if c[0] != key]
+    mem._cands = [*others[-1:], (key, cand)]
     return cand
 
 
@@ -141,17 +147,16 @@ def neighbours_from_candidates(mem: InstanceQ, z: FloatArray, key: bytes) -> Nei
     else:
         return None
     if _fast(mem):
-        out = kr_coefficients_at(cand, float(z[-1]), k=mem.k, r2=mem._r2, tau=mem.tau,
-                                 kernel=_kr_kernel(mem), prior_weight=mem.prior_weight)
+        out = kr_coefficients_at(cand, float(z[-1]), k=mem.k, r2=mem._r2)
         if out is None:
             return None
         mem.n_local_ += 1
-        return Neighbours(key, z, out[0], out[1], out[2], mem, out[3])
-    _, _, _, d2, g = _dense_values(mem, cand, z[None, mem.obs_dim :], want_coef=True)
-    if d2 is None or g is None:
+        return Neighbours(key, z, out[0], out[1], mem, out[2])
+    _, _, _, d2, _ = _dense_values(mem, cand, z[None, mem.obs_dim :])
+    if d2 is None:
         return None
     fin = np.flatnonzero(np.isfinite(d2[0]))
-    return Neighbours(key, z, cand.ids[fin], d2[0, fin], g[0, fin], mem)
+    return Neighbours(key, z, cand.ids[fin], d2[0, fin], mem)
 
 
 # -- greedy -----------------------------------------------------------------------------------
@@ -183,9 +188,7 @@ def greedy_one(mem: InstanceQ, zs: FloatArray,
     cand = candidates_at(mem, zs, zs.tobytes())
     lo, span = mem._act_scaler.low, mem._act_scaler.high - mem._act_scaler.low
     m = min(mem.n_extra, cand.size)
-    near = None
-    if m:
-        near = cand.act[np.argpartition(cand.ds2, m - 1)[:m]] if cand.size > m else cand.act
+    near = cand.act[nearest_states(cand.ds2, cand.ids, m)] if m else None
     if not _fast(mem):
         ex = None if near is None else mem._act_scaler.inverse_transform(near)[None]
         if extra is not None:

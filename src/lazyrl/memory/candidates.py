@@ -60,9 +60,11 @@ class StateCandidates:
 
     def __init__(self, zs: FloatArray, r2: float, ids: IntArray, ds2: FloatArray,
                  act: FloatArray, stamp: int) -> None:
+        """``ids`` ascending (then the order by (action, id) is canonical: the same
+        instances give the same set, bit for bit, however they were gathered)."""
         self.zs, self.r2, self.stamp = zs, r2, stamp
         self.half = math.sqrt(r2) * (1 + _REL) + 1e-300  # window half-width
-        order = np.argsort(act[:, 0])
+        order = np.argsort(act[:, 0], kind="stable")
         self.ids, self.ds2 = ids[order], ds2[order]
         self.act = act[order]
         n = max(ids.size, PAD) + 1
@@ -90,7 +92,7 @@ def gather(state_index: NeighbourIndex, psi_points: FloatArray, zs: FloatArray, 
            obs_dim: int) -> StateCandidates:
     """One ball query of the state index: the candidate set of ``zs`` complete within ``r2``
     (it may also hold a few instances up to ``r2 · (1 + 2e-9)``)."""
-    ids = state_index.ball_superset(zs, math.sqrt(r2))
+    ids = np.sort(state_index.ball_superset(zs, math.sqrt(r2)))
     rows = psi_points[ids]  # one gather for the state and action parts (the same values as
     # the state index holds, so the same squared distances bit for bit)
     return StateCandidates(zs, r2, ids, sq_distances(rows[:, :obs_dim], zs), rows[:, obs_dim:],
@@ -112,9 +114,22 @@ def refresh(cand: StateCandidates, state_points: FloatArray, psi_points: FloatAr
     if not near.any():
         return
     new, ds2 = new[near], ds2[near]
-    StateCandidates.__init__(cand, cand.zs, cand.r2, np.concatenate((cand.ids, new)),
-                             np.concatenate((cand.ds2, ds2)),
-                             np.concatenate((cand.act, psi_points[new, obs_dim:])), size)
+    ids = np.concatenate((cand.ids, new))
+    by_id = np.argsort(ids)
+    StateCandidates.__init__(cand, cand.zs, cand.r2, ids[by_id],
+                             np.concatenate((cand.ds2, ds2))[by_id],
+                             np.concatenate((cand.act, psi_points[new, obs_dim:]))[by_id], size)
+
+
+def nearest_states(ds2: FloatArray, ids: IntArray, m: int) -> IntArray:
+    """Positions of the ``m`` smallest ``ds2`` by (distance, id), in that order."""
+    if ds2.size > m:
+        pos = np.argpartition(ds2, m - 1)[:m]
+        if int((ds2 == ds2[pos].max()).sum()) > 1:  # a tie at the m-th place: by id
+            pos = np.lexsort((ids, ds2))[:m]
+    else:
+        pos = np.arange(ds2.size)
+    return pos[np.lexsort((ids[pos], ds2[pos]))]
 
 
 def windows(cand: StateCandidates, u: FloatArray) -> tuple[IntArray, IntArray]:
@@ -188,11 +203,10 @@ def load_values(cand: StateCandidates, values: FloatArray, q0: float) -> None:
 
 
 def kr_coefficients_at(
-    cand: StateCandidates, u: float, *, k: int, r2: float, tau: float,
-    kernel: Kernel | None, prior_weight: float,
-) -> tuple[IntArray, FloatArray, FloatArray, tuple[float, float]] | None:
-    """Neighbour ids, squared ψ-distances, KR coefficients and (nearest², farthest²) at one
-    scaled scalar action, or None when the set cannot prove the answer exact."""
+    cand: StateCandidates, u: float, *, k: int, r2: float,
+) -> tuple[IntArray, FloatArray, tuple[float, float]] | None:
+    """Neighbour ids, their squared ψ-distances and (nearest², farthest²) at one scaled
+    scalar action, or None when the set cannot prove the answer exact."""
     h = cand.half
     s0, s1 = cand.a_pad[: cand.ids.size].searchsorted((u - h, u + h)).tolist()
     s1 = max(s1, s0 + k + 1)
@@ -204,9 +218,5 @@ def kr_coefficients_at(
     if reach > cand.r2 or float(srt[k]) <= reach:
         return None
     keep = np.flatnonzero(d2 <= reach)
-    d2n = d2[keep]
-    w = np.exp(d2n * (-1.0 / (tau * tau))) if kernel is None else kernel(d2n, tau)
-    tot = float(w.sum())
-    w /= tot + prior_weight if prior_weight else max(tot, 1e-300)
     near = float(srt[0]) if keep.size else math.inf
-    return cand.ids[s0 + keep], d2n, w, (near, float(srt[keep.size - 1]) if keep.size else 0.0)
+    return cand.ids[s0 + keep], d2[keep], (near, float(srt[keep.size - 1]) if keep.size else 0.0)

@@ -163,15 +163,13 @@ def dense_eval(
 
 
 def neighbour_actions(cyl: Cylinder, m: int) -> FloatArray | None:
-    """Scaled actions ``(n, m, act_dim)`` of the ``m`` nearest states of each row, NaN where
-    there are fewer."""
+    """Scaled actions ``(n, m, act_dim)`` of the ``m`` nearest states of each row (by
+    (distance, id)), NaN where there are fewer."""
     m = min(m, cyl.ids.shape[1])
     if m == 0:
         return None
-    if cyl.ids.shape[1] > m:
-        pos = np.argpartition(cyl.ds2, m - 1, axis=1)[:, :m]
-    else:
-        pos = np.broadcast_to(np.arange(m), (cyl.ids.shape[0], m))
+    # by (distance, id), as the single-state search (ids of padding slots: −1 at distance inf)
+    pos = np.lexsort((cyl.ids, cyl.ds2), axis=1)[:, :m]
     near = np.take_along_axis(cyl.ds2, pos, axis=1)
     act = np.take_along_axis(cyl.act, pos[..., None], 1)
     return np.where(np.isfinite(near)[..., None], act, np.nan)

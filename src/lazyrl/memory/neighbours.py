@@ -36,14 +36,24 @@ class Neighbours:
 
     __slots__ = ("all_nonzero", "d2", "g", "ids", "key", "nearest2", "reach2", "stamp", "z")
 
-    def __init__(self, key: bytes, z: FloatArray, ids: IntArray, d2: FloatArray, g: FloatArray,
+    def __init__(self, key: bytes, z: FloatArray, ids: IntArray, d2: FloatArray,
                  mem: InstanceQ, extent: tuple[float, float] | None = None) -> None:
         self.key, self.z, self.stamp = key, z, mem._psi.size
-        self._set(ids, d2, g, mem, extent)
+        self._set(ids, d2, mem, extent)
 
-    def _set(self, ids: IntArray, d2: FloatArray, g: FloatArray, mem: InstanceQ,
+    def _set(self, ids: IntArray, d2: FloatArray, mem: InstanceQ,
              extent: tuple[float, float] | None = None) -> None:
-        """``extent``: (nearest², farthest²) when the caller knows them."""
+        """Store the neighbours sorted by id and compute their coefficients in that order,
+        so that a set gives the same numbers bit for bit whichever path found it (candidate
+        set, ψ query, cache refresh). ``extent``: (nearest², farthest²) when known."""
+        if ids.size > 1:
+            by_id = np.argsort(ids)
+            ids, d2 = ids[by_id], d2[by_id]
+        if mem._kr_gaussian:
+            w = np.exp(d2 * mem._neg_inv_tau2)
+            g = w / max(float(w.sum()), 1e-300)
+        else:
+            g = mem._coefficients(self.z[None, :], ids[None, :], d2[None, :])[0]
         self.ids, self.d2, self.g = ids, d2, g
         if d2.size == 0:
             near, far = math.inf, 0.0
@@ -92,8 +102,7 @@ def refresh_neighbours(mem: InstanceQ, ent: Neighbours) -> None:
             ids, d2 = ids.copy(), d2.copy()
             ids[m], d2[m] = i, d
             reach2 = float(d2.max())
-    g = mem._coefficients(ent.z[None, :], ids[None, :], d2[None, :])[0]
-    ent._set(ids, d2, g, mem)
+    ent._set(ids, d2, mem)
 
 
 def coefficients(mem: InstanceQ, zq: FloatArray, ids: IntArray, d2: FloatArray) -> FloatArray:
@@ -145,9 +154,9 @@ def neighbours_of(mem: InstanceQ, z: FloatArray, store: bool = True) -> Neighbou
             return ent
     found = neighbours_from_candidates(mem, z, key)
     if found is None:
-        ids, d2, g = exact_smoother(mem, z[None, :])
+        ids, d2, _ = exact_smoother(mem, z[None, :])
         fin = np.isfinite(d2[0])
-        found = Neighbours(key, z, ids[0][fin], d2[0][fin], g[0][fin], mem)
+        found = Neighbours(key, z, ids[0][fin], d2[0][fin], mem)
     if store:
         mem._cache = [*mem._cache[-1:], found]
     return found

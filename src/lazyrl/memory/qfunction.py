@@ -143,6 +143,7 @@ class InstanceQ:
         self._min_d2 = (self.min_distance * self.tau) ** 2
         self._kfn = get_kernel(kernel, squared=True)
         self._neg_inv_tau2 = -1.0 / self.tau**2
+        self._kr_gaussian = smoother == "kr" and kernel == "gaussian" and self.prior_weight == 0
         # KR coefficients of every neighbour (within the radius) are positive: no underflow
         self._positive_weights = smoother == "kr" and (
             (kernel == "gaussian" and self.radius**2 < 700)
