@@ -208,7 +208,7 @@ def greedy_one(mem: InstanceQ, zs: FloatArray,
         return acts[0], float(vals[0])
     parts = [mem._grid_u[:, 0]]
     if near is not None:
-        parts.append(np.clip(near[:, 0], 0.0, 1.0))
+        parts.append(np.minimum(np.maximum(near[:, 0], 0.0), 1.0))  # onto the box
     if extra is not None:
         ue = mem._act_scaler.transform(np.clip(extra[0], lo, mem._act_scaler.high))[:, 0]
         parts.append(ue[~np.isnan(ue)])
