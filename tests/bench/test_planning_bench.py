@@ -1,0 +1,16 @@
+"""``lazyrl bench planning`` runs and reports every figure the model-based issue asks for."""
+
+from __future__ import annotations
+
+from lazyrl.bench import planning
+
+
+def test_quick_run_reports_the_planning_figures():
+    result = planning.run(quick=True)
+    rows = {r["agent"]: r for r in result["rows"]}
+    assert set(rows) >= {"kr-q (no planning)", "dyna, 10 backups", "ps, 10 backups"}
+    ps = rows["ps, 10 backups"]
+    assert ps["instances"] >= 1000 and ps["real_steps"] > 0
+    assert 0.0 < ps["priority_share"] < 1.0 and ps["priority_evals_per_s"] > 0
+    assert ps["backups_per_s"] > 0 and rows["kr-q (no planning)"]["plan_ms_per_step"] == 0
+    assert any("priorities" in n for n in result["notes"])
