@@ -30,7 +30,7 @@ TARGET_PRIORITY_SHARE = 0.30
 
 def _prefilled(name: str, params: dict[str, Any], n: int, seed: int) -> tuple[Any, gym.Env]:
     env = gym.make("lazyrl/CartCentering-v0")
-    agent = make_agent(name, env, seed=seed, **params)
+    agent: Any = make_agent(name, env, seed=seed, **params)
     rng = np.random.default_rng(seed)
     obs = rng.uniform([-2.0, -2.0], [2.0, 2.0], (n, 2))
     act = rng.uniform(-1.0, 1.0, (n, 1))
@@ -42,6 +42,7 @@ def _prefilled(name: str, params: dict[str, Any], n: int, seed: int) -> tuple[An
         from lazyrl.envs import cart_centering as cc
 
         base = env.unwrapped
+        assert isinstance(base, cc.CartCenteringEnv)  # made from its id just above
         s = rng.uniform(-1.5, 1.5, (200, 2))
         a = rng.uniform(-1.0, 1.0, (200, 1))
         nxt = cc.transition(s, a, base.dt)
