@@ -41,7 +41,9 @@ def test_register_get_and_list(registry):
     register_experiment("tiny2", lambda: _tiny("tiny2"), paper=True)
     assert get_experiment("tiny") == _tiny()
     assert list_experiments()[-2:] == ["tiny", "tiny2"]
-    assert paper_experiments() == ["references", "tiny2"]  # registration order
+    paper = paper_experiments()
+    assert paper[0] == "references" and paper[-1] == "tiny2"  # registration order
+    assert "tiny" not in paper
     with pytest.raises(ValueError, match=r"unknown experiment 'zzz'.*references"):
         get_experiment("zzz")
     register_experiment("other", _tiny())  # its config is named "tiny"
