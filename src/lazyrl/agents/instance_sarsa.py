@@ -208,9 +208,6 @@ n_grid, grad_steps, prior_weight, n_extra
             return action
         return self.exploration.perturb(action, self.rng)
 
-    def _act(self, obs: FloatArray) -> FloatArray:
-        return self._policy(obs, deterministic=False)
-
     def _observe(
         self,
         obs: FloatArray,

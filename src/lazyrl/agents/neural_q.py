@@ -272,9 +272,6 @@ class NeuralQ(BaseAgent):
             return action
         return self.exploration.perturb(action, self.rng)
 
-    def _act(self, obs: FloatArray) -> FloatArray:
-        return self._policy(obs, deterministic=False)
-
     def _observe(
         self,
         obs: FloatArray,
