@@ -78,16 +78,23 @@ def test_references_jobs_do_not_change_a_noisy_domain(tmp_path):
 
 @pytest.mark.slow
 def test_reproduce_quick_writes_the_report(tmp_path):
-    report = reproduce(out=tmp_path / "rep", quick=True, jobs=2)
+    # the paper's learning experiments take minutes even in quick mode: this checks the
+    # report on references alone; each experiment's analysis has its own test
+    assert paper_experiments()[:4] == [
+        "references",
+        "fig1-forgetting",
+        "fig3-prioritized-sweeping",
+        "domains",
+    ]
+    report = reproduce(out=tmp_path / "rep", quick=True, jobs=2, experiments=["references"])
     text = report.read_text()
     assert report == tmp_path / "rep" / "report.md"
     assert f"lazyrl {lazyrl.__version__}" in text
     assert "Mode: quick" in text and "2 seed(s) instead of 5" in text
-    for name in paper_experiments():
-        assert f"## {name}" in text
+    assert "## references" in text
     links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
     assert len(links) >= 6
     assert all((tmp_path / "rep" / link).is_file() for link in links)
     assert "#### Claims (" in text and "#### Failures" not in text
     with pytest.raises(ValueError, match="already holds"):
-        reproduce(out=tmp_path / "rep", quick=True)
+        reproduce(out=tmp_path / "rep", quick=True, experiments=["references"])
