@@ -178,7 +178,8 @@ def test_scale_bounds_for_prefers_env_bounds_then_spaces_then_raises():
 
 
 def test_scale_bounds_for_real_lazyrl_env():
-    gym = pytest.importorskip("gymnasium")
+    import gymnasium as gym
+
     import lazyrl  # noqa: F401  (registers the envs)
 
     env = gym.make("lazyrl/CartCentering-v0")

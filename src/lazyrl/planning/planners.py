@@ -15,6 +15,7 @@ generation, so the cost of focusing can be held against its benefit.
 
 from __future__ import annotations
 
+import abc
 import math
 import time
 from collections.abc import Mapping
@@ -93,7 +94,7 @@ class Budget:
             raise ValueError(f"ms_per_step must be finite and >= 0, got {self.seconds!r}")
 
 
-class Planner:
+class Planner(abc.ABC):
     """Shared loop and backup of the planners (paper §4, steps (5)–(7)).
 
     Parameters
@@ -150,9 +151,9 @@ class Planner:
         """Most backups of one round."""
         return self.batch
 
+    @abc.abstractmethod
     def _round(self, size: int, deadline: float | None) -> int:
         """Do at most ``size`` backups; return how many (0 ends the planning of this step)."""
-        raise NotImplementedError
 
     def backup(self, obs: FloatArray, act: FloatArray, **kw: Any) -> BackupResult:
         """One batch of simulated backups (:func:`model_backup`), timed and counted."""
