@@ -79,6 +79,7 @@ def config() -> ExperimentConfig:
                 "lazyrl/CartCentering-v0",
                 label=CC_B,
                 evaluation=EvalConfig(starts=starts, reference=lqr),
+                reference_lines=(lqr,),
             ),
         ),
         agents=agents,
@@ -99,16 +100,19 @@ def domains_config() -> ExperimentConfig:
             "lazyrl/CartPole-v0",
             trials=100,
             evaluation=EvalConfig(reference=ReferenceConfig("lqr")),
+            reference_lines=(ReferenceConfig("lqr"),),
         ),
         EnvConfig(
             "lazyrl/LaneFollowing-v0",
             trials=50,
             evaluation=EvalConfig(reference=ReferenceConfig("lqr")),
+            reference_lines=(ReferenceConfig("lqr"),),
         ),
         EnvConfig(
             "lazyrl/Tailgating-v0",
             trials=30,
             evaluation=EvalConfig(reference=ReferenceConfig("idm")),
+            reference_lines=(ReferenceConfig("idm"),),
         ),
     )
     return ExperimentConfig(
