@@ -35,3 +35,23 @@ def test_configs():
         "LaneFollowing-v0": 50,
         "Tailgating-v0": 30,
     }
+
+
+def test_domains_analysis_from_the_files(tmp_path):
+    import dataclasses
+
+    from lazyrl.experiments.figure3 import analyze_domains
+    from lazyrl.experiments.runner import run_experiment
+
+    cfg = get_experiment("domains").select(envs=["LaneFollowing-v0"])
+    agents = tuple(
+        dataclasses.replace(a, agent="random", params={})
+        for a in cfg.agents
+        if a.label in ("kr-q", "ps")
+    )
+    cfg = dataclasses.replace(cfg, agents=agents, seeds=2, trials=2, eval_every=None)
+    cfg = cfg.resolve(trials=2)
+    run_dir = run_experiment(cfg, out=tmp_path / "run", jobs=1, progress=False)
+    analysis = analyze_domains(run_dir)
+    assert "| LaneFollowing-v0 | ps | 4 | 1 |" in analysis.markdown  # random always departs
+    assert analysis.claims[0]["measured"] == "4 vs 4" and analysis.claims[0]["holds"] is False

@@ -292,7 +292,7 @@ def analyze_domains(run_dir: Path) -> Analysis:
     for env, block in run.summary["envs"].items():
         ref = (block.get("eval") or {}).get("r_ref")
         for agent, s in block["agents"].items():
-            n_trials = sum(s.get("trials", []) or [0]) or None
+            n_trials = sum((s.get("trials") or {}).values()) or None  # per seed
             table.append(
                 {
                     "env": env,
