@@ -36,6 +36,10 @@ SMOOTHERS = ("kr", "lwr")
 """The two instance-based smoothers of §2."""
 
 
+LWR_RIDGE = 1.0
+"""Default relative ridge of LWR's slopes for the learning agents (measured, see
+:class:`InstanceSarsa`; the memory's own default stays DESIGN.md's 10⁻³)."""
+
 class InstanceSarsa(BaseAgent):
     """SARSA with an instance-based Q-function (§2; DOMAINS.md §6.1, §8.9).
 
@@ -97,7 +101,7 @@ n_grid, grad_steps, prior_weight, n_extra
         epsilon: float = 0.02,
         min_distance: float = 0.5,
         q0: float = 0.0,
-        ridge: float = 1.0,
+        ridge: float = LWR_RIDGE,
         max_instances: int | None = None,
         n_grid: int = 21,
         grad_steps: int = DEFAULT_GRAD_STEPS,

@@ -38,7 +38,7 @@ from lazyrl.agents.exploration import (
     check_int,
     check_real,
 )
-from lazyrl.agents.instance_sarsa import InstanceSarsa
+from lazyrl.agents.instance_sarsa import LWR_RIDGE, InstanceSarsa
 from lazyrl.model import DPN, Structure, structure_for
 from lazyrl.planning.backup import NEXT_ACTIONS
 from lazyrl.planning.candidates import Predecessors, RandomCandidates
@@ -138,7 +138,7 @@ exploration_decay, exploration_min_scale
         epsilon: float = 0.02,
         min_distance: float = 0.5,
         q0: float = 0.0,
-        ridge: float = 1e-3,
+        ridge: float = LWR_RIDGE,
         max_instances: int | None = None,
         n_grid: int = 21,
         grad_steps: int = DEFAULT_GRAD_STEPS,
