@@ -20,7 +20,6 @@ import gymnasium as gym
 import numpy as np
 
 from lazyrl.action_search import DEFAULT_GRAD_STEPS
-from lazyrl.agents.base import BaseAgent
 from lazyrl.agents.exploration import (
     DEFAULT_DECAY,
     DEFAULT_MIN_SCALE,
@@ -29,6 +28,7 @@ from lazyrl.agents.exploration import (
     check_real,
     resolve_obs_bounds,
 )
+from lazyrl.agents.sarsa import SarsaAgent
 from lazyrl.memory import InstanceQ, UpdateResult
 from lazyrl.types import FloatArray
 
@@ -40,7 +40,7 @@ LWR_RIDGE = 1.0
 """Default relative ridge of LWR's slopes for the learning agents (measured, see
 :class:`InstanceSarsa`; the memory's own default stays DESIGN.md's 10⁻³)."""
 
-class InstanceSarsa(BaseAgent):
+class InstanceSarsa(SarsaAgent):
     """SARSA with an instance-based Q-function (§2; DOMAINS.md §6.1, §8.9).
 
     Parameters
@@ -203,31 +203,15 @@ n_grid, grad_steps, prior_weight, n_extra
         self._trial_abs_td += abs(float(result.td_error))
         return result
 
+    def greedy_action(self, obs: FloatArray) -> tuple[FloatArray, Any]:
+        """The memory's greedy action at ``obs`` and its value."""
+        action, value = self.memory.greedy_action(obs)
+        return action, value
+
     # -- BaseAgent hooks --------------------------------------------------------
-
-    def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
-        action = np.asarray(self.memory.greedy_action(obs)[0], dtype=np.float64)
-        action = np.clip(action, self.action_low, self.action_high)
-        if deterministic:
-            return action
-        return self.exploration.perturb(action, self.rng)
-
-    def _observe(
-        self,
-        obs: FloatArray,
-        action: FloatArray,
-        reward: float,
-        next_obs: FloatArray,
-        terminated: bool,
-        next_action: FloatArray | None,
-    ) -> None:
-        self.update(obs, action, reward, next_obs, terminated, next_action)
 
     def _begin_trial(self, obs: FloatArray) -> None:
         self._reset_trial_counters()
-
-    def _end_trial(self) -> None:
-        self.exploration.end_trial()
 
     def _trial_stats(self) -> dict[str, Any]:
         mean_td = self._trial_abs_td / self._trial_updates if self._trial_updates else 0.0

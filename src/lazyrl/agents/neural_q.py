@@ -31,7 +31,6 @@ import gymnasium as gym
 import numpy as np
 
 from lazyrl.action_search import DEFAULT_GRAD_STEPS, candidate_grid, greedy_actions
-from lazyrl.agents.base import BaseAgent
 from lazyrl.agents.exploration import (
     DEFAULT_DECAY,
     DEFAULT_MIN_SCALE,
@@ -41,6 +40,7 @@ from lazyrl.agents.exploration import (
     check_real,
     resolve_obs_bounds,
 )
+from lazyrl.agents.sarsa import SarsaAgent
 from lazyrl.types import FloatArray
 
 
@@ -149,7 +149,7 @@ def scale_to_unit(values: FloatArray, low: FloatArray, high: FloatArray) -> Floa
     return 2.0 * (values - low) / (high - low) - 1.0
 
 
-class NeuralQ(BaseAgent):
+class NeuralQ(SarsaAgent):
     """SARSA with a one-hidden-layer tanh network Q-function (§2; DOMAINS.md §8.14).
 
     Parameters
@@ -266,24 +266,6 @@ class NeuralQ(BaseAgent):
 
     # -- BaseAgent hooks --------------------------------------------------------
 
-    def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
-        action = self.greedy_action(obs)[0]
-        if deterministic:
-            return action
-        return self.exploration.perturb(action, self.rng)
-
-    def _observe(
-        self,
-        obs: FloatArray,
-        action: FloatArray,
-        reward: float,
-        next_obs: FloatArray,
-        terminated: bool,
-        next_action: FloatArray | None,
-    ) -> None:
-        """Semi-gradient SARSA step of §2 on one real transition."""
-        self.update(obs, action, reward, next_obs, terminated, next_action)
-
     def update(
         self,
         obs: FloatArray,
@@ -317,9 +299,6 @@ class NeuralQ(BaseAgent):
         self._trial_updates = 0
         self._trial_abs_td = 0.0
         self._trial_sigma = float(np.mean(self.exploration.sigma))
-
-    def _end_trial(self) -> None:
-        self.exploration.end_trial()
 
     def _trial_stats(self) -> dict[str, Any]:
         norm = float(np.sqrt(sum(float(np.sum(p * p)) for p in self.params_)))
