@@ -140,6 +140,33 @@ def test_prioritized_reaches_the_value_iteration_values_in_fewer_backups_than_ra
     assert np.median(ps) <= 0.5 * np.median(rnd), (ps, rnd)
 
 
+@pytest.mark.parametrize("kind", ["prioritized", "random"])
+def test_planning_past_convergence_keeps_the_fixed_point(kind: str) -> None:
+    """Backups go on after the values are exact, and leave them exact. Before candidates
+    were kept inside the state box, the predecessors of the first cell (x = −0.05, a state
+    the chain never visits) were backed up with the first cell as their neighbour, pulling
+    its value toward γ·itself: 0.387 decayed to 0.005 within 60 backups."""
+    mem = chain_memory()
+    planner = chain_planner(kind, 0, mem)
+    planner._begin(terminal_step(mem))
+    for _ in range(400):
+        planner._round(1, None)
+    np.testing.assert_allclose(chain_values(mem), TRUTH, atol=1e-9)
+    if kind == "prioritized":
+        assert planner.stats.outside_predecessors > 0  # they were drawn, and dropped
+
+
+def test_random_candidates_stay_inside_the_box_even_when_the_gaussian_does_not() -> None:
+    cand = RandomCandidates([0.0, -1.0], [1.0, 1.0], [-1.0], [1.0], uniform_fraction=0.0)
+    for x in ([0.0, 1.0], [0.02, 0.98], [0.0, 1.0]):  # visited states at the box's corner
+        cand.observe(x)
+    obs, act = cand.draw(5000, np.random.default_rng(0))
+    assert np.all((obs >= [0.0, -1.0]) & (obs <= [1.0, 1.0]))
+    assert np.all((act >= -1.0) & (act <= 1.0))
+    # most rows are still the Gaussian's (near the corner), not the uniform fallback
+    assert np.mean(np.hypot(obs[:, 0], obs[:, 1] - 1.0) < 0.2) > 0.9
+
+
 def test_prioritized_without_verification_wastes_backups_on_stale_siblings() -> None:
     """The priorities of a change's predecessors are estimates; after one is backed up its
     siblings are stale. Verification is what makes prioritized sweeping win here."""
@@ -188,6 +215,49 @@ def test_a_zero_deadline_stops_before_the_first_round() -> None:
     planner = chain_planner("prioritized", 0, mem)
     planner.plan(terminal_step(mem), Budget(backups=None, seconds=0.0))
     assert planner.stats.backups == 0
+
+
+def test_a_growing_budget_plans_until_the_values_settle() -> None:
+    """Past its base budget, a growing budget goes on while a round still changes a value by
+    the tolerance: on the chain one real step then solves the whole problem, and planning
+    stops well before the cap once the values are exact."""
+    mem = chain_memory()
+    planner = chain_planner("prioritized", 0, mem)
+    planner.plan(terminal_step(mem), Budget(backups=1, max_backups=1000, tolerance=1e-9))
+    np.testing.assert_allclose(chain_values(mem), TRUTH, atol=1e-9)
+    assert planner.stats.grown_steps == 1
+    assert N <= planner.stats.backups < 200, planner.stats.backups
+
+    fixed = chain_memory()
+    one = chain_planner("prioritized", 0, fixed)
+    one.plan(terminal_step(fixed), Budget(backups=1))
+    assert one.stats.backups == 1 and one.stats.grown_steps == 0
+    assert np.max(np.abs(chain_values(fixed) - TRUTH)) > 0.1
+
+
+def test_a_growing_budget_stops_at_the_base_when_no_change_reaches_the_tolerance() -> None:
+    mem = chain_memory()
+    planner = chain_planner("random", 0, mem, batch=2)
+    planner.plan(terminal_step(mem), Budget(backups=4, max_backups=100, tolerance=10.0))
+    assert planner.stats.backups == 4 and planner.stats.grown_steps == 0
+
+
+def test_a_growing_budget_never_passes_its_cap() -> None:
+    mem = chain_memory()
+    planner = chain_planner("random", 0, mem, batch=4)
+    planner.plan(terminal_step(mem), Budget(backups=2, max_backups=10, tolerance=1e-300))
+    assert planner.stats.backups <= 10
+
+
+def test_growing_budget_validation() -> None:
+    with pytest.raises(ValueError, match="max_backups_per_step"):
+        Budget(10, max_backups=5, tolerance=0.1)
+    with pytest.raises(ValueError, match="max_backups_per_step"):
+        Budget(None, seconds=0.01, max_backups=5, tolerance=0.1)
+    with pytest.raises(ValueError, match="plan_tolerance"):
+        Budget(10, max_backups=50, tolerance=0.0)
+    with pytest.raises(ValueError, match="plan_tolerance"):
+        Budget(10, max_backups=50, tolerance=float("nan"))
 
 
 def test_budget_and_planner_validation() -> None:

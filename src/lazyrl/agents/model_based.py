@@ -62,6 +62,13 @@ class ModelBasedAgent(InstanceSarsa):
     ms_per_step : float or None
         Wall-clock planning budget per real step, checked between rounds (anytime); with
         ``backups_per_step`` too, planning stops at whichever ends first.
+    max_backups_per_step : int or None
+        A budget that grows while the values change fast (:class:`~lazyrl.planning.planners.
+        Budget`): past ``backups_per_step``, planning goes on while the last round changed a
+        stored value by at least ``plan_tolerance``, up to this many backups per real step.
+        None (default): a fixed budget.
+    plan_tolerance : float
+        The ``|ΔQ|`` below which a growing budget stops at ``backups_per_step`` (0.05).
     structure : Structure, optional
         The DPN structure; default :func:`lazyrl.model.structure_for` (the expert structure
         of a lazyrl env, the generic one otherwise).
@@ -127,6 +134,8 @@ exploration_decay, exploration_min_scale
         planner: str = "prioritized",
         backups_per_step: int | None = 10,
         ms_per_step: float | None = None,
+        max_backups_per_step: int | None = None,
+        plan_tolerance: float = 0.05,
         structure: Structure | None = None,
         smoother: str = "kr",
         gamma: float = 0.99,
@@ -186,7 +195,10 @@ exploration_decay, exploration_min_scale
             backups_per_step, "backups_per_step", low=0)
         seconds = None if ms_per_step is None else check_real(
             ms_per_step, "ms_per_step", low=0.0) / 1000.0
-        self.budget = Budget(backups, seconds)
+        grow = None if max_backups_per_step is None else check_int(
+            max_backups_per_step, "max_backups_per_step", low=0)
+        self.budget = Budget(backups, seconds, grow, check_real(
+            plan_tolerance, "plan_tolerance", low=0.0))
         self.planner_name = planner
         self.plan_after = check_int(plan_after, "plan_after", low=0)
         if structure is not None and not isinstance(structure, Structure):
@@ -275,6 +287,7 @@ exploration_decay, exploration_min_scale
         record = super()._trial_stats()
         record.update({
             "backups": st.backups,
+            "grown_steps": st.grown_steps,
             "fallback_backups": st.fallback_backups,
             "fallback_share": st.fallback_backups / st.backups if st.backups else 0.0,
             "plan_inserts": st.plan_inserts,

@@ -27,7 +27,7 @@ import math
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from lazyrl.planning.mcmc import PredecessorSampler, metropolis_hastings
 from lazyrl.types import FloatArray
@@ -113,15 +113,34 @@ class RandomCandidates:
         """``n`` candidates: ``obs (n, obs_dim)``, ``act (n, act_dim)``.
 
         Row i is uniform over the box with probability ``uniform_fraction``, else from the
-        running Gaussian.
+        running Gaussian truncated to the box (redrawn up to ``_REDRAWS`` times, then
+        uniform): a state outside the box is one the episode has already left, and a
+        backup there would pull the values of the instances nearest to it, at the box's
+        edge, toward the model's extrapolation.
         """
         st = self.states
         gauss = st.mean + st.std * rng.standard_normal((n, st.mean.size))
         unif = st.low + st.range * rng.random((n, st.mean.size))
         pick = rng.random(n) < self.uniform_fraction
-        obs = np.where(pick[:, None], unif, gauss)
+        bad = ~pick & ~inside_box(gauss, st.low, st.high)
+        for _ in range(_REDRAWS):
+            if not bad.any():
+                break
+            rows = np.flatnonzero(bad)
+            gauss[rows] = st.mean + st.std * rng.standard_normal((rows.size, st.mean.size))
+            bad[rows] = ~inside_box(gauss[rows], st.low, st.high)
+        obs = np.where((pick | bad)[:, None], unif, gauss)
         act = self.act_low + (self.act_high - self.act_low) * rng.random((n, self.act_low.size))
         return obs, act
+
+
+_REDRAWS = 8
+
+
+def inside_box(x: FloatArray, low: FloatArray, high: FloatArray) -> NDArray[np.bool_]:
+    """Rows of ``x`` inside the box ``[low, high]`` (inclusive)."""
+    out: NDArray[np.bool_] = np.all((x >= low) & (x <= high), axis=1)
+    return out
 
 
 def _reflect(x: FloatArray, low: FloatArray, high: FloatArray) -> FloatArray:
@@ -308,4 +327,4 @@ class Predecessors:
 
 
 __all__ = ["PREDECESSOR_METHODS", "Predecessors", "RandomCandidates", "RunningGaussian",
-           "linearised_predecessors"]
+           "inside_box", "linearised_predecessors"]

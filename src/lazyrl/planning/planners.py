@@ -65,6 +65,8 @@ class PlanStats:
     popped: int = 0
     stale_pops: int = 0
     verify_passes: int = 0
+    grown_steps: int = 0
+    outside_predecessors: int = 0
     plan_s: float = 0.0
     backup_s: float = 0.0
     priority_s: float = 0.0
@@ -78,12 +80,25 @@ class PlanStats:
 
 @dataclass(frozen=True)
 class Budget:
-    """Planning budget of one real step (DOMAINS.md §8.13): backups, or wall time, or both."""
+    """Planning budget of one real step (DOMAINS.md §8.13): backups, or wall time, or both,
+    optionally growing while the values still change fast.
+
+    With ``max_backups`` set, planning goes on past ``backups`` while the last round
+    changed some stored value by at least ``tolerance`` (the largest ``|ΔQ|`` of its
+    backups), up to ``max_backups`` in all. Early in learning, when each real transition
+    teaches the model something and the values are far from their fixed point, a step
+    plans up to ``max_backups``; once a round changes nothing by ``tolerance`` the step
+    stops at ``backups``. The wall-clock deadline, if any, still ends planning first.
+    """
 
     backups: int | None = 10
-    """Most simulated backups (None: no count limit)."""
+    """Simulated backups per real step (None: no count limit)."""
     seconds: float | None = None
     """Wall-clock budget (None: no deadline); checked between rounds."""
+    max_backups: int | None = None
+    """Most backups of a step while the values change fast (None: no growth)."""
+    tolerance: float = 0.0
+    """Growth goes on while the last round's largest ``|ΔQ|`` is at least this."""
 
     def __post_init__(self) -> None:
         if self.backups is None and self.seconds is None:
@@ -92,6 +107,19 @@ class Budget:
             raise ValueError(f"backups_per_step must be >= 0, got {self.backups!r}")
         if self.seconds is not None and not (math.isfinite(self.seconds) and self.seconds >= 0):
             raise ValueError(f"ms_per_step must be finite and >= 0, got {self.seconds!r}")
+        if self.max_backups is not None:
+            if self.backups is None or self.max_backups < self.backups:
+                raise ValueError(
+                    f"max_backups_per_step ({self.max_backups!r}) needs backups_per_step and "
+                    f"must be >= it ({self.backups!r})")
+            if not (math.isfinite(self.tolerance) and self.tolerance > 0):
+                raise ValueError(
+                    f"a growing budget needs plan_tolerance > 0, got {self.tolerance!r}")
+
+    @property
+    def cap(self) -> int | None:
+        """Most backups of one real step (None: only the deadline ends planning)."""
+        return self.backups if self.max_backups is None else self.max_backups
 
 
 class Planner(abc.ABC):
@@ -125,6 +153,8 @@ class Planner(abc.ABC):
             raise ValueError(f"plan_alpha must be None or in (0, 1], got {alpha!r}")
         self.alpha = alpha
         self.stats = PlanStats()
+        self.last_change_ = np.inf  # largest |ΔQ| of the last round (Budget's growth test)
+        self._round_change = 0.0
 
     def plan(self, step: RealStep, budget: Budget) -> None:
         """Spend ``budget`` on simulated backups after the real ``step``."""
@@ -132,20 +162,33 @@ class Planner(abc.ABC):
         deadline = None if budget.seconds is None else start + budget.seconds
         self._begin(step)
         done = 0
-        while budget.backups is None or done < budget.backups:
+        cap = budget.cap
+        self.last_change_ = np.inf
+        while cap is None or done < cap:
             if deadline is not None and time.perf_counter() >= deadline:
                 break
-            room = self._round_size() if budget.backups is None else min(
-                self._round_size(), budget.backups - done)
+            if (budget.backups is not None and done >= budget.backups
+                    and self._settled(budget.tolerance)):
+                break  # past the base budget and the values have settled
+            room = self._round_size() if cap is None else min(self._round_size(), cap - done)
+            self._round_change = 0.0
             n = self._round(room, deadline)
+            self.last_change_ = self._round_change
             if n == 0:
                 break
             done += n
             self.stats.rounds += 1
+        if budget.backups is not None and done > budget.backups:
+            self.stats.grown_steps += 1
         self.stats.plan_s += time.perf_counter() - start
 
     def _begin(self, step: RealStep) -> None:
         """Hook: what a planner does with the real step before its rounds."""
+
+    def _settled(self, tolerance: float) -> bool:
+        """Whether a growing budget may stop: the last round changed no stored value by
+        ``tolerance``."""
+        return self.last_change_ < tolerance
 
     def _round_size(self) -> int:
         """Most backups of one round."""
@@ -169,6 +212,8 @@ class Planner(abc.ABC):
         self.stats.backup_s += time.perf_counter() - t0
         self.stats.backups += int(np.shape(obs)[0])
         self.stats.plan_inserts += res.n_inserted
+        if res.delta_q.size:
+            self._round_change = max(self._round_change, float(np.max(np.abs(res.delta_q))))
         return res
 
     def _draw(self, n: int) -> tuple[FloatArray, FloatArray]:

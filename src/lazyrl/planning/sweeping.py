@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 
 from lazyrl.model import MeanNext
 from lazyrl.planning.backup import bellman_target, pick_actions
-from lazyrl.planning.candidates import Predecessors
+from lazyrl.planning.candidates import Predecessors, inside_box
 from lazyrl.planning.mcmc import widened_sigma
 from lazyrl.planning.planners import Planner, RealStep
 from lazyrl.planning.priority import priority_terms, q_change_term, smoothed_values
@@ -270,6 +270,13 @@ class PrioritizedPlanner(Planner):
         out: NDArray[np.int64] = keep
         return out
 
+    def _settled(self, tolerance: float) -> bool:
+        """Settled when the last round changed no value by ``tolerance`` and no queued
+        priority reaches it (a round of stale or random backups alone does not end a
+        growing budget while the queue still holds large changes)."""
+        return super()._settled(tolerance) and not (
+            len(self.queue) and self.queue.peek_priority() >= tolerance)
+
     # -- pieces --------------------------------------------------------------------------
 
     def _none(self) -> tuple[FloatArray, FloatArray]:
@@ -308,9 +315,15 @@ class PrioritizedPlanner(Planner):
         sd = np.sqrt([model.noise_var_[n] for n in model.structure.next_state_nodes])
         sigma = widened_sigma(sd, self.memory.tau, self.candidates.states.range)
         prior = self.candidates.states
-        return self.predecessors.sample(
+        obs, act = self.predecessors.sample(
             states, self.n_predecessors, lambda s, a: model.mean_next(s, a)[0], sigma,
             prior.mean, prior.std, self.candidates.act_low, self.candidates.act_high, self.rng)
+        # p(ψ) is zero outside the state box: such a "predecessor" is a state the episode
+        # has already left (CC-B's x beyond the world's edge). Backed up, it would pull the
+        # values of the instances nearest to it, inside the box, toward its own outcome.
+        inside = inside_box(obs, prior.low, prior.high)
+        self.stats.outside_predecessors += int(inside.size - np.count_nonzero(inside))
+        return obs[inside], act[inside]
 
     def _near(self, obs: FloatArray, act: FloatArray | None,
               changed_ids: NDArray[np.int64]) -> NDArray[np.bool_]:
