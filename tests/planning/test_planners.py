@@ -17,7 +17,13 @@ from scipy import stats
 
 from lazyrl.memory import InstanceQ
 from lazyrl.model import MeanNext
-from lazyrl.planning.backup import bellman_target, model_backup, next_actions
+from lazyrl.planning.backup import (
+    bellman_target,
+    best_of_actions,
+    model_backup,
+    next_actions,
+    pick_actions,
+)
 from lazyrl.planning.candidates import (
     Predecessors,
     RandomCandidates,
@@ -119,6 +125,30 @@ def test_model_backup_moves_toward_the_bellman_target_and_reports_the_changes() 
     changed[res.indices] = res.delta_q
     np.testing.assert_allclose(mem.values_ - before, changed, atol=1e-12)
     assert np.all(np.abs(mem.predict(obs, act) - expect) < np.abs(pred - expect))
+
+
+def test_best_of_picks_the_largest_prediction_among_the_cheap_action_and_the_grid() -> None:
+    """Q = −(a − 0.6 s)²: â averages stored actions, the grid holds a = 0.5 for s ≈ 0.8; the
+    rule returns whichever the memory predicts highest, with that prediction."""
+    rng = np.random.default_rng(1)
+    mem = InstanceQ([0.0], [1.0], [-1.0], [1.0], tau=0.05, k=10)
+    s, a = rng.random(3000), rng.uniform(-1, 1, 3000)
+    mem.add_instances(np.column_stack([s, a]), -((a - 0.6 * s) ** 2))
+    obs = np.array([[0.1], [0.5], [0.83]])
+    acts, vals = best_of_actions(mem, obs)
+    grid = np.linspace(-1.0, 1.0, 5)[:, None]
+    a_hat = mem.cheap_action(obs)
+    for i in range(obs.shape[0]):
+        cand = np.vstack([a_hat[i : i + 1], grid])
+        q = mem.predict(np.repeat(obs[i : i + 1], cand.shape[0], axis=0), cand)
+        assert vals[i] == pytest.approx(q.max(), abs=1e-12)
+        np.testing.assert_allclose(acts[i], cand[np.argmax(q)])
+    np.testing.assert_allclose(pick_actions(mem, obs, "best-of"), acts)
+    _, q_next = next_actions(mem, obs, "best-of")
+    np.testing.assert_allclose(q_next, vals)
+    # the rule is no worse than â by the memory's own values, strictly better somewhere
+    q_hat = mem.predict(obs, a_hat)
+    assert np.all(vals >= q_hat - 1e-12) and np.any(vals > q_hat + 1e-3)
 
 
 def test_model_backup_inserts_only_where_no_neighbour_is_near() -> None:

@@ -96,8 +96,11 @@ exploration_decay, exploration_min_scale
         Of the priority queue (DOMAINS.md §8.12: 1000, 10⁻⁶).
     uniform_fraction : float
         Share of random candidates drawn uniform over ``scale_bounds`` (0.5).
-    next_action : {"cheap", "greedy"}
-        â′ at the model's outcome in simulated backups and priorities (paper §4: cheap).
+    next_action : {"cheap", "best-of", "greedy"}
+        â′ at the model's outcome in simulated backups and priorities: the paper's
+        neighbour-weighted â (§4, default), the best by Q̂ of â and a 5-point action grid
+        (:func:`lazyrl.planning.backup.best_of_actions`: one batched prediction; it keeps
+        heavy planning from drifting toward â's policy), or the full greedy search.
     model_term : {"pathwise", "score"}
         Form of the priorities' model term (DOMAINS.md §8.11).
     plan_after : int

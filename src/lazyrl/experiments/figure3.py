@@ -37,6 +37,15 @@ PLANNING = {"batch_backups": 10, "plan_alpha": 0.3}
 """Shared by every planner: backups in rounds of 10 (one batched call each), and a TD step
 of 0.3 for simulated backups — at the real step's α = 0.8, ps at 100 backups per step let
 the stored values diverge (max Q from −1.6 to +44 in 12 trials, true range [−60, 0])."""
+LARGE_BUDGET = {"backups_per_step": 100, "max_backups_per_step": 400, "plan_tolerance": 0.1,
+                "batch_backups": 20, "plan_alpha": 0.3, "next_action": "best-of"}
+"""``ps-100`` and its control ``dyna-100``: 100 backups per real step, growing to 400 while a
+round still changes a stored value by 0.1 (the issue's "budget that grows while the model and
+the values change fast"), rounds of 20, and the best-of next action. Measured before this
+was chosen (10 seeds × 4–8 trials, CC-B, outside the runner): with the paper's cheap â, 100
+fixed backups per step gave greedy scores that reached 0.9–0.97 by trial 2 and then fell,
+for some seeds to 0.27–0.47 by trial 8 (the backups evaluate â's policy); best-of held
+0.83–0.98."""
 SCORE_TARGET = 0.9
 EARLY = (1, 20)
 
@@ -53,7 +62,7 @@ def _planners(budget_envs: tuple[str, ...] | None = None) -> tuple[AgentConfig, 
 
 
 def config() -> ExperimentConfig:
-    """Figure 3: seven agents × 10 seeds × 100 trials on CC-B, greedy-evaluated."""
+    """Figure 3: eight agents × 10 seeds × 100 trials on CC-B, greedy-evaluated."""
     lqr = ReferenceConfig("lqr")
     starts = tuple((p, 0.0) for p in (1.5, -1.5, 1.0, -1.0, 0.5, -0.5))
     timed = {"backups_per_step": None, "ms_per_step": MS_PER_STEP, **PLANNING}
@@ -61,7 +70,8 @@ def config() -> ExperimentConfig:
         *_planners(),
         AgentConfig(f"ps@{MS_PER_STEP:g}ms", "ps", timed),
         AgentConfig(f"dyna@{MS_PER_STEP:g}ms", "dyna", timed),
-        AgentConfig("ps-100", "ps", {"backups_per_step": 100, **PLANNING}),
+        AgentConfig("ps-100", "ps", LARGE_BUDGET),
+        AgentConfig("dyna-100", "dyna", LARGE_BUDGET),
     )
     return ExperimentConfig(
         name="fig3-prioritized-sweeping",
@@ -70,7 +80,9 @@ def config() -> ExperimentConfig:
             "model-free instance-based SARSA (kr-q) on the second cart-centering problem "
             "(CC-B: Δt = 0.5 s, p₀ ~ U[−1.5, 1.5]); controls: Dyna-random and lookahead at "
             f"the same 10 backups, ps and dyna at the same {MS_PER_STEP:g} ms of planning per "
-            "real step, and ps with 100 backups (ps-100). A greedy evaluation from "
+            "real step, and ps and dyna with a larger budget (ps-100, dyna-100: 100 backups "
+            "per step growing to 400 while the values still change, the best-of next action). "
+            "A greedy evaluation from "
             "p₀ ∈ {±1.5, ±1, ±0.5} after each of the first 20 trials and every 5th after "
             "gives the normalized score (R − R_zero)/(R_lqr − R_zero)."
         ),
@@ -224,6 +236,8 @@ def analyze(run_dir: Path) -> Analysis:
         timed_dyna,
         "DESIGN.md",
     )
+    cmp("PS beats Dyna-random with the larger, growing budget (ps-100 vs dyna-100)", "ps-100",
+        "dyna-100", "beyond the paper")
     if "ps-100" in ttt:
         claims.append(
             {

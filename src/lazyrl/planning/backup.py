@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from lazyrl.types import FloatArray
 
-NEXT_ACTIONS = ("cheap", "greedy")
+NEXT_ACTIONS = ("cheap", "best-of", "greedy")
 """How the next action â′ at the predicted outcome is chosen."""
 
 
@@ -100,13 +100,62 @@ def bellman_target(reward: ArrayLike, p_terminated: ArrayLike, q_next: ArrayLike
 
 def pick_actions(memory: Any, next_obs: FloatArray, rule: str) -> FloatArray:
     """â′ at ``next_obs (b, obs_dim)`` by ``rule``: ``"cheap"`` (the paper's neighbour-weighted
-    action, §4, one state-index query) or ``"greedy"`` (the full search, dearer by the grid
-    and the gradient steps)."""
+    action, §4, one state-index query), ``"best-of"`` (:func:`best_of_actions`) or
+    ``"greedy"`` (the full search, dearer by the grid and the gradient steps)."""
     if rule == "cheap":
         return np.asarray(memory.cheap_action(next_obs), dtype=np.float64)
+    if rule == "best-of":
+        return best_of_actions(memory, next_obs)[0]
     if rule == "greedy":
         return np.asarray(memory.greedy_action(next_obs)[0], dtype=np.float64)
     raise ValueError(f"next_action must be one of {NEXT_ACTIONS}, got {rule!r}")
+
+
+BEST_OF_GRID = 5
+
+
+def _action_set(low: FloatArray, high: FloatArray, n: int) -> FloatArray:
+    """A small fixed action set of the box: ``n`` evenly spaced values per coordinate as a
+    product grid for up to two action dimensions, else the centre and each axis's ends."""
+    d = low.size
+    if d <= 2:
+        axes = [np.linspace(low[j], high[j], n) for j in range(d)]
+        return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, d)
+    centre = 0.5 * (low + high)
+    pts = [centre]
+    for j in range(d):
+        for v in (low[j], high[j]):
+            p = centre.copy()
+            p[j] = v
+            pts.append(p)
+    return np.asarray(pts)
+
+
+def best_of_actions(memory: Any, next_obs: FloatArray,
+                    n: int = BEST_OF_GRID) -> tuple[FloatArray, FloatArray]:
+    """The best of the paper's cheap â and a small fixed action grid at each state, by Q̂:
+    ``(actions (b, act_dim), values (b,))``.
+
+    One batched ``predict`` over ``b × (1 + grid)`` ψ. Between ``"cheap"`` (no Q evaluation)
+    and ``"greedy"`` (a search per state): â alone averages the stored actions of the state
+    neighbours, weighted by Q values measured at *other* states, so it drifts toward the
+    actions the memory happens to hold; backing up with it evaluates that policy, not the
+    greedy one (measured on CC-B: greedy scores that fell from 0.96 to 0.27 over 8 trials
+    of 100 backups per step, where the greedy rule held 0.98).
+    """
+    s = np.atleast_2d(np.asarray(next_obs, dtype=np.float64))
+    b = s.shape[0]
+    box = memory.scaler
+    low, high = box.low[memory.obs_dim:], box.high[memory.obs_dim:]
+    grid = _action_set(low, high, n)
+    a_hat = np.asarray(memory.cheap_action(s), dtype=np.float64).reshape(b, -1)
+    cand = np.concatenate([a_hat[:, None, :], np.broadcast_to(grid, (b, *grid.shape))], axis=1)
+    c = cand.shape[1]
+    q = np.asarray(memory.predict(np.repeat(s, c, axis=0), cand.reshape(b * c, -1)),
+                   dtype=np.float64).reshape(b, c)
+    best = np.argmax(q, axis=1)
+    rows = np.arange(b)
+    return cand[rows, best], q[rows, best]
 
 
 def next_actions(memory: Any, next_obs: FloatArray, rule: str) -> tuple[FloatArray, FloatArray]:
@@ -114,6 +163,8 @@ def next_actions(memory: Any, next_obs: FloatArray, rule: str) -> tuple[FloatArr
     if rule == "greedy":
         acts, vals = memory.greedy_action(next_obs)
         return np.asarray(acts, dtype=np.float64), np.asarray(vals, dtype=np.float64)
+    if rule == "best-of":
+        return best_of_actions(memory, next_obs)
     acts = pick_actions(memory, next_obs, rule)
     return acts, np.asarray(memory.predict(next_obs, acts), dtype=np.float64)
 
@@ -136,7 +187,7 @@ def model_backup(memory: Any, model: MeanModel, obs: ArrayLike, actions: ArrayLi
     actions : (b, act_dim) array
     gamma : float
         Discount factor.
-    next_action : {"cheap", "greedy"}
+    next_action : {"cheap", "best-of", "greedy"}
         How â′ is chosen at ŝ′ (:func:`next_actions`).
     insert : str
         Insertion rule of the update; ``"if_no_neighbour"`` (the default) stores a new
@@ -177,5 +228,13 @@ def model_backup(memory: Any, model: MeanModel, obs: ArrayLike, actions: ArrayLi
                         np.asarray(res.delta_q), int(np.count_nonzero(res.inserted)), nxt, p)
 
 
-__all__ = ["NEXT_ACTIONS", "BackupResult", "MeanModel", "bellman_target", "model_backup",
-           "next_actions", "pick_actions"]
+__all__ = [
+    "NEXT_ACTIONS",
+    "BackupResult",
+    "MeanModel",
+    "bellman_target",
+    "best_of_actions",
+    "model_backup",
+    "next_actions",
+    "pick_actions",
+]

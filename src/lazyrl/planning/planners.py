@@ -134,7 +134,7 @@ class Planner(abc.ABC):
     rng : numpy.random.Generator
     batch : int
         Backups per round (top-B popped at once for the prioritized planner).
-    next_action : {"cheap", "greedy"}
+    next_action : {"cheap", "best-of", "greedy"}
     insert : str
         Insertion rule of simulated backups (default: only where no neighbour is near).
     alpha : float, optional

@@ -327,7 +327,7 @@ def candidate_priorities(
     delta_theta : mapping of node name to array, optional
         The model's coefficient change Δθ (only real steps change the model); ``None`` or
         all zeros skips the model terms.
-    next_action : {"cheap", "greedy"}
+    next_action : {"cheap", "best-of", "greedy"}
         â at ŝ′: the paper's cheap neighbour-weighted action (default) or the greedy search.
     model_term : {"pathwise", "score"}
         Form of the state-node model term (DOMAINS.md §8.11).
