@@ -219,6 +219,30 @@ def test_update_batch_simultaneous_semantics():
     assert rb.new_indices[0] == 0 and rb.delta_q[-1] == pytest.approx(1.0)
 
 
+def test_update_batch_with_given_neighbours_and_step_equals_the_plain_call():
+    """What the prioritized planner hands over (``smooth_dense`` of the rows, a per-call
+    ``alpha``) changes nothing but the cost; wrong shapes are refused and change nothing."""
+    mem, _ = _memory(epsilon=1e9)
+    plain = pickle.loads(pickle.dumps(mem))
+    rng = np.random.default_rng(4)
+    obs = rng.uniform(OBS_LO, OBS_HI, (12, 3))
+    act = rng.uniform(ACT_LO, ACT_HI, (12, 1))
+    tg = rng.normal(0.0, 1.0, 12)
+    nb = mem.smooth_dense(obs, act)
+    assert nb[0].shape == nb[1].shape == nb[2].shape and nb[0].shape[0] == 12
+    before = mem.values_.copy()
+    with pytest.raises(ValueError, match="neighbours"):
+        mem.update_batch(obs, act, tg, neighbours=(nb[0][:3], nb[1][:3], nb[2][:3]))
+    np.testing.assert_array_equal(mem.values_, before)
+    got = mem.update_batch(obs, act, tg, insert="if_no_neighbour", alpha=0.3, neighbours=nb)
+    plain.alpha = 0.3
+    ref = plain.update_batch(obs, act, tg, insert="if_no_neighbour")
+    np.testing.assert_array_equal(got.td_errors, ref.td_errors)
+    np.testing.assert_array_equal(got.inserted, ref.inserted)
+    np.testing.assert_array_equal(mem.values_, plain.values_)
+    assert mem.alpha != 0.3  # the memory's own step is untouched
+
+
 def test_memory_cap_keeps_size_and_bounds_the_error():
     rng = np.random.default_rng(3)
     f = lambda x: np.sin(3 * x[:, 0]) * np.cos(2 * x[:, 1]) + x[:, 3]  # noqa: E731

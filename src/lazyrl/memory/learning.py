@@ -101,7 +101,9 @@ def td_update(mem: InstanceQ, z: FloatArray, t: float, insert: str) -> UpdateRes
 
 
 def update_batch(
-    mem: InstanceQ, obs: ArrayLike, actions: ArrayLike, targets: ArrayLike, insert: str
+    mem: InstanceQ, obs: ArrayLike, actions: ArrayLike, targets: ArrayLike, insert: str,
+    alpha: float | None = None,
+    neighbours: tuple[IntArray, FloatArray, FloatArray] | None = None,
 ) -> BatchUpdateResult:
     """TD updates of many (s, a) pairs with *simultaneous* semantics.
 
@@ -118,10 +120,19 @@ def update_batch(
         raise ValueError(f"need matching rows of obs, actions and finite targets, got "
                          f"{zs.shape[0]}, {za.shape[0]}, {tg.size}")
     z = np.concatenate([zs, za], axis=1)
-    ids, d2, g = mem._exact(z)
+    if neighbours is None:
+        ids, d2, g = mem._exact(z)
+    else:
+        ids = np.asarray(neighbours[0], dtype=np.int64)
+        d2 = np.asarray(neighbours[1], dtype=np.float64)
+        g = np.asarray(neighbours[2], dtype=np.float64)
+        if not (ids.shape == d2.shape == g.shape and ids.ndim == 2 and ids.shape[0] == tg.size):
+            raise ValueError(f"neighbours must be three (rows, K) arrays for {tg.size} rows, "
+                             f"got shapes {ids.shape}, {d2.shape}, {g.shape}")
+    step = mem.alpha if alpha is None else float(alpha)
     preds = predict_linear(g, mem._q[ids], mem.q0)
     td = tg - preds
-    dq = (mem.alpha * td)[:, None] * g
+    dq = (step * td)[:, None] * g
     valid = (ids >= 0) & (g != 0)
     uniq, inv = np.unique(ids[valid], return_inverse=True)
     dq_sum = np.bincount(inv, weights=dq[valid], minlength=uniq.size).astype(np.float64)

@@ -281,6 +281,17 @@ class InstanceQ:
             g = np.take_along_axis(g, pos, axis=1)
         return np.where(np.isfinite(d2), ids, -1), np.where(np.isfinite(d2), g, 0.0)
 
+    def smooth_dense(
+        self, obs: ArrayLike, actions: ArrayLike
+    ) -> tuple[IntArray, FloatArray, FloatArray]:
+        """The smoother at ``(obs, actions)`` as :meth:`update_batch` computes it: ids, squared
+        scaled distances and coefficients ``(m, K)``, dense over the index's candidates
+        (non-neighbours carry ``d2 = inf`` and ``g = 0``; K may exceed ``k``). Pass it to
+        :meth:`update_batch` as ``neighbours`` while the memory is unchanged."""
+        zs, za = self._scale(obs, actions)
+        return self._exact(np.concatenate(
+            [np.broadcast_to(zs, (za.shape[0], self.obs_dim)), za], axis=1))
+
     def predict(self, obs: ArrayLike, actions: ArrayLike) -> FloatArray:
         """Q̂(s, a) for a batch ``(m,)``; one observation may pair with many actions."""
         z = self._scale_one(obs, actions)
@@ -317,7 +328,9 @@ class InstanceQ:
         return learning.td_update(self, z, t, insert)
 
     def update_batch(
-        self, obs: ArrayLike, actions: ArrayLike, targets: ArrayLike, *, insert: str = "novelty"
+        self, obs: ArrayLike, actions: ArrayLike, targets: ArrayLike, *, insert: str = "novelty",
+        alpha: float | None = None,
+        neighbours: tuple[IntArray, FloatArray, FloatArray] | None = None,
     ) -> BatchUpdateResult:
         """TD updates of many (s, a) pairs with *simultaneous* semantics.
 
@@ -327,8 +340,13 @@ class InstanceQ:
         ``"if_no_neighbour"`` a row is also skipped when an earlier stored row of the same
         batch lies within ``min_distance · τ``. Equal to a loop of :meth:`update` when no two
         rows share a neighbour and nothing is inserted.
+
+        ``alpha`` overrides the memory's step size for this batch (simulated backups);
+        ``neighbours`` is :meth:`smooth_dense` of the same rows on the memory as it is now,
+        when the caller has it (the prioritized planner computed it with the backups' TD
+        errors), and saves the query.
         """
-        return learning.update_batch(self, obs, actions, targets, insert)
+        return learning.update_batch(self, obs, actions, targets, insert, alpha, neighbours)
 
     def _insert(self, z: FloatArray, value: float, protect: IntArray) -> tuple[int, int]:
         """Store scaled ψ ``z (dim,)`` with ``value`` (:func:`lazyrl.memory.learning.store`);

@@ -173,7 +173,8 @@ def model_backup(memory: Any, model: MeanModel, obs: ArrayLike, actions: ArrayLi
                  gamma: float, *, next_action: str = "cheap",
                  insert: str = "if_no_neighbour", outcome: Any = None,
                  next_acts: ArrayLike | None = None,
-                 q_next: ArrayLike | None = None) -> BackupResult:
+                 q_next: ArrayLike | None = None, alpha: float | None = None,
+                 neighbours: Any = None) -> BackupResult:
     """Value-propagate a batch of ψ = (s, a) with the model (paper §3–§4, DESIGN.md).
 
     Parameters
@@ -200,6 +201,12 @@ def model_backup(memory: Any, model: MeanModel, obs: ArrayLike, actions: ArrayLi
     q_next : (b,) array, optional
         ``Q̂(ŝ′, â′)`` when already evaluated (the prioritized planner shares one smoother
         call between its backups and its priorities).
+    alpha : float, optional
+        TD step size of these backups (default: the memory's).
+    neighbours : (ids, d2, g), optional
+        :meth:`~lazyrl.memory.InstanceQ.smooth_dense` at ``(obs, actions)`` on the memory as
+        it is (the prioritized planner has it from verifying the rows): saves the update's
+        query.
 
     Returns
     -------
@@ -223,7 +230,7 @@ def model_backup(memory: Any, model: MeanModel, obs: ArrayLike, actions: ArrayLi
     else:
         qn = np.asarray(memory.predict(nxt, np.atleast_2d(next_acts)), dtype=np.float64)
     y = bellman_target(r, p, qn, gamma)
-    res = memory.update_batch(s, a, y, insert=insert)
+    res = memory.update_batch(s, a, y, insert=insert, alpha=alpha, neighbours=neighbours)
     return BackupResult(y, np.asarray(res.td_errors), np.asarray(res.indices, dtype=np.int64),
                         np.asarray(res.delta_q), int(np.count_nonzero(res.inserted)), nxt, p)
 

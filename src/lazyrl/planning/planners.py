@@ -201,14 +201,9 @@ class Planner(abc.ABC):
     def backup(self, obs: FloatArray, act: FloatArray, **kw: Any) -> BackupResult:
         """One batch of simulated backups (:func:`model_backup`), timed and counted."""
         t0 = time.perf_counter()
-        alpha = self.memory.alpha
-        if self.alpha is not None:  # InstanceQ.update_batch takes no step size of its own
-            self.memory.alpha = self.alpha
-        try:
-            res = model_backup(self.memory, self.model, obs, act, self.gamma,
-                               next_action=self.next_action, insert=self.insert, **kw)
-        finally:
-            self.memory.alpha = alpha
+        res = model_backup(self.memory, self.model, obs, act, self.gamma,
+                           next_action=self.next_action, insert=self.insert, alpha=self.alpha,
+                           **kw)
         self.stats.backup_s += time.perf_counter() - t0
         self.stats.backups += int(np.shape(obs)[0])
         self.stats.plan_inserts += res.n_inserted

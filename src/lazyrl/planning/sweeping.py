@@ -47,6 +47,21 @@ from lazyrl.types import FloatArray
 _Changes = tuple[NDArray[np.int64], FloatArray, FloatArray, dict[str, FloatArray] | None]
 
 
+def _stack_neighbours(parts: list[tuple[FloatArray, ...]]
+                      ) -> tuple[NDArray[np.int64], FloatArray, FloatArray]:
+    """Row-stack dense neighbour sets ``(ids, d2, g)`` of different widths, padding with
+    non-neighbours (id −1, ``d2 = inf``, ``g = 0``)."""
+    width = max(max(p[0].shape[1] for p in parts), 1)
+
+    def pad(x: Any, fill: float) -> Any:
+        return np.pad(x, ((0, 0), (0, width - x.shape[1])), constant_values=fill)
+
+    ids = np.concatenate([pad(p[0], -1) for p in parts]).astype(np.int64)
+    d2 = np.concatenate([pad(p[1], np.inf) for p in parts])
+    g = np.concatenate([pad(p[2], 0.0) for p in parts])
+    return ids, d2, g
+
+
 class _Pending:
     """Changes not yet scored: value changes (ids, ΔQ), the states whose values changed, and
     the summed model change Δθ."""
@@ -170,7 +185,7 @@ class PrioritizedPlanner(Planner):
             obs_w, act_w = self._none()
             changes = None  # scored once
             keep = self._select(ev[4], size_q - n_chosen)
-            chosen.append(tuple(x[keep] for x in (obs_q, act_q, *ev[:4])))
+            chosen.append(tuple(x[keep] for x in (obs_q, act_q, *ev[:4], *ev[5:])))
             n_chosen += keep.size
             passes += 1
         if changes is not None:  # a round of random backups only: score the candidates
@@ -179,26 +194,30 @@ class PrioritizedPlanner(Planner):
             o, a = self._draw(size - n_chosen)
             self.stats.fallback_backups += size_q - n_chosen
             ev = self._evaluate(o, a, *self._none(), None)
-            chosen.append((o, a, *ev[:4]))
-        obs_b, act_b, nxt, r, p, q_next = (np.concatenate(c) for c in zip(*chosen, strict=True))
-        res = self.backup(obs_b, act_b, outcome=(nxt, r, p), q_next=q_next)
+            chosen.append((o, a, *ev[:4], *ev[5:]))
+        obs_b, act_b, nxt, r, p, q_next = (
+            np.concatenate(c) for c in zip(*(c[:6] for c in chosen), strict=True))
+        res = self.backup(obs_b, act_b, outcome=(nxt, r, p), q_next=q_next,
+                          neighbours=_stack_neighbours([c[6:] for c in chosen]))
         self._pending.add(res.indices, res.delta_q, obs_b)
         return size
 
     def _evaluate(self, obs_q: FloatArray, act_q: FloatArray, obs_w: FloatArray,
-                  act_w: FloatArray, changes: _Changes | None) -> tuple[FloatArray, ...]:
+                  act_w: FloatArray, changes: _Changes | None) -> tuple[Any, ...]:
         """One model call and one memory query of each kind for backup rows and candidates.
 
         For the ``q`` rows to back up: their outcome, ``Q̂(ŝ′, â′)`` and ``Q̂(ψ)``, so the
         actual TD error is known before the update. For the ``w`` candidates: their
         priorities from ``changes``, pushed onto the queue. Returns
-        ``(next_obs, reward, p_term, q_next, td)`` of the ``q`` rows.
+        ``(next_obs, reward, p_term, q_next, td, ids, d2, g)`` of the ``q`` rows, the last
+        three their own dense neighbours, handed to their update (no second query).
         """
         t0 = time.perf_counter()
         nq = obs_q.shape[0]
         obs, act = np.concatenate([obs_q, obs_w]), np.concatenate([act_q, act_w])
         if obs.shape[0] == 0:
-            return (np.zeros((0, self._od)), *(np.zeros(0) for _ in range(4)))
+            return (np.zeros((0, self._od)), *(np.zeros(0) for _ in range(4)),
+                    np.zeros((0, 1), dtype=np.int64), np.zeros((0, 1)), np.zeros((0, 1)))
         out = self.model.mean_next(obs, act)
         nxt, r, p = np.atleast_2d(out[0]), np.atleast_1d(out[1]), np.atleast_1d(out[2])
         dtheta = changes[3] if changes is not None else None
@@ -217,13 +236,18 @@ class PrioritizedPlanner(Planner):
         rows = np.concatenate([np.arange(nq), nq + w_out])
         m = rows.size
         ids = np.zeros((0, 1), dtype=np.int64)
+        d2 = np.zeros((0, 1))
         g = np.zeros((0, 1))
         a_hat = np.zeros((0, self._ad))
         if m or w_own.size:
             a_hat = pick_actions(self.memory, nxt[rows], self.next_action) if m else a_hat
-            ids, g = self.memory.smooth(
+            ids, d2, g = self.memory.smooth_dense(
                 np.concatenate([nxt[rows], obs_q, obs_w[w_own]]),
                 np.concatenate([a_hat, act_q, act_w[w_own]]))
+        # the backup rows' own neighbours go to their update unchanged; the others are read
+        # with non-neighbours as empty slots
+        own_nb = (ids[m:m + nq], d2[m:m + nq], g[m:m + nq])
+        ids = np.where(np.isfinite(d2), ids, -1)
         q_next = smoothed_values(self.memory, ids[:nq], g[:nq])
         td = bellman_target(r[:nq], p[:nq], q_next, self.gamma) - smoothed_values(
             self.memory, ids[m:m + nq], g[m:m + nq])
@@ -245,7 +269,7 @@ class PrioritizedPlanner(Planner):
                                               changes[1], 1.0)
             self._push(obs_w, act_w, np.abs(total))
             self.stats.priority_s += time.perf_counter() - t1
-        return nxt[:nq], r[:nq], p[:nq], q_next, td
+        return nxt[:nq], r[:nq], p[:nq], q_next, td, *own_nb
 
     def _select(self, td: FloatArray, size: int) -> NDArray[np.int64]:
         """The popped rows to back up, by their verified priority ``min(priority, |δ|)``.
