@@ -10,8 +10,9 @@ with 10,000 instances and a model fitted beforehand:
 * the share of planning time spent computing priorities (the paper requires it to stay
   small next to backups; target ≤ 30 %).
 
-Rounds of 10 backups are batched (``batch_backups``), as in the Figure 3 experiment, and a
-second ``ps`` row shows one backup per round.
+Rounds of 10 backups are batched (``batch_backups``), as in the Figure 3 experiment; further
+rows show ``ps`` with one backup per round, with the best-of next action, and the larger
+growing budget of Figure 3's ``ps-100`` / ``dyna-100``.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from lazyrl.agents import make_agent
+from lazyrl.experiments.figure3 import LARGE_BUDGET
 
 N_INSTANCES = 10_000
 TARGET_STEP_MS = 1.0
@@ -68,6 +70,7 @@ def _measure(label: str, name: str, params: dict[str, Any], trials: int, n: int)
         "real_steps": steps,
         "ms_per_real_step": 1000.0 * wall / steps,
         "plan_ms_per_step": 1000.0 * plan / steps,
+        "backups_per_real_step": backups / steps,
         "backups_per_s": backups / plan if plan > 0 else None,
         "priority_evals_per_s": evals / prio if prio > 0 else None,
         "priority_share": prio / plan if plan > 0 else None,
@@ -88,6 +91,9 @@ def run(quick: bool = False) -> dict[str, Any]:
         ("lookahead, 10 backups", "lookahead", batched),
         ("ps, 10 backups", "ps", batched),
         ("ps, 10 backups, 1 per round", "ps", {**batched, "batch_backups": 1}),
+        ("ps, 10 backups, best-of", "ps", {**batched, "next_action": "best-of"}),
+        ("ps-100 (fig3: 100 growing to 400, best-of)", "ps", dict(LARGE_BUDGET)),
+        ("dyna-100 (same budget)", "dyna", dict(LARGE_BUDGET)),
     ]
     rows = [_measure(label, name, params, trials, n) for label, name, params in configs]
     ps = next(r for r in rows if r["agent"] == "ps, 10 backups")
