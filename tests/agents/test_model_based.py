@@ -68,6 +68,8 @@ def test_trial_records_hold_the_planning_statistics(env: gym.Env) -> None:
         "plan_ms_per_step",
         "instances",
         "stale_pops",
+        "grown_steps",
+        "outside_predecessors",
     ):
         assert key in rec, key
     assert rec["backups"] > 0 and rec["priority_evals"] > 0 and rec["queue_len"] > 0

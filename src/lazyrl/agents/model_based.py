@@ -291,6 +291,7 @@ exploration_decay, exploration_min_scale
         record.update({
             "backups": st.backups,
             "grown_steps": st.grown_steps,
+            "outside_predecessors": st.outside_predecessors,
             "fallback_backups": st.fallback_backups,
             "fallback_share": st.fallback_backups / st.backups if st.backups else 0.0,
             "plan_inserts": st.plan_inserts,
