@@ -59,6 +59,12 @@ def _parser() -> _Parser:
         "--agent", action="append", metavar="AGENT", help="only this agent label (repeatable)"
     )
 
+    resume = sub.add_parser(
+        "resume", help="finish an interrupted run in its folder (finished cells are kept)")
+    resume.add_argument("run_dir")
+    resume.add_argument("--jobs", type=_positive, help="parallel worker processes")
+    resume.add_argument("--quiet", action="store_true", help="no progress bar")
+
     plot = sub.add_parser("plot", help="redraw a run folder's plots from its files")
     plot.add_argument("run_dir")
 
@@ -114,6 +120,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_resume(args: argparse.Namespace) -> int:
+    from lazyrl.experiments.runner import resume_run
+
+    path = resume_run(args.run_dir, jobs=args.jobs, progress=False if args.quiet else None)
+    print(f"results in {path}")
+    return 0
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     from lazyrl.experiments.plots import plot_run
 
@@ -154,6 +168,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         commands = {
             "list": lambda: _cmd_list(),
             "run": lambda: _cmd_run(args),
+            "resume": lambda: _cmd_resume(args),
             "plot": lambda: _cmd_plot(args),
             "reproduce": lambda: _cmd_reproduce(args),
             "bench": lambda: _cmd_bench(args),

@@ -233,3 +233,48 @@ def test_evaluation_without_a_reference_records_returns_only(tmp_path):
     ev = json.loads((run / "summary.json").read_text())["envs"]["Pendulum-v1"]["eval"]
     assert ev["episodes"] == 5 and "r_ref" not in ev and ev["r_zero"] < 0
     assert (run / "eval_score.png").exists()
+
+
+def test_an_interrupted_run_resumes_to_the_same_files(tmp_path):
+    """Every finished task leaves a cell file; a resume keeps those, runs the rest (one of
+    them from a corrupt file, reported) and rewrites the run files: trials.csv equals an
+    uninterrupted run's."""
+    from lazyrl.experiments import resume_run
+
+    cfg = _drift(analysis=None)
+    whole = run_experiment(cfg, out=tmp_path / "whole", jobs=1)
+    run = run_experiment(cfg, out=tmp_path / "cut", jobs=1)
+    cells = sorted((run / "cells").glob("*.json"))
+    assert [c.stem for c in cells] == sorted(
+        ["Drift-v0__eval-baseline", *(f"Drift-v0__{a}__{s}" for a in ("steady", "random")
+                                      for s in (0, 1)), "Drift-v0__ref-best__0",
+         "Drift-v0__ref-best__1"])
+    for name in ("trials.csv", "summary.json"):  # as if the run had been killed
+        (run / name).unlink()
+    (run / "cells" / "Drift-v0__random__1.json").unlink()
+    (run / "cells" / "Drift-v0__steady__0.json").write_text("{not json")
+    with pytest.warns(RuntimeWarning, match="steady__0.json is unreadable"):
+        resume_run(run, jobs=2)
+    assert _without_wall(run / "trials.csv") == _without_wall(whole / "trials.csv")
+    meta = json.loads((run / "config.json").read_text())
+    assert meta["run"]["resumed"][-1]["kept"] == 5 and meta["run"]["resumed"][-1]["ran"] == 2
+    # a second resume runs nothing and changes nothing
+    resume_run(run, jobs=1)
+    assert json.loads((run / "config.json").read_text())["run"]["resumed"][-1]["ran"] == 0
+    assert _without_wall(run / "trials.csv") == _without_wall(whole / "trials.csv")
+
+
+def test_failed_cells_are_not_kept_and_resume_refuses_a_folder_without_a_run(tmp_path):
+    from lazyrl.cli import main
+    from lazyrl.experiments import resume_run
+
+    cfg = _drift(analysis=None, agents=(AgentConfig("bad", "steady", {"fail_at_trial": 2}),))
+    with pytest.raises(RunFailedError):
+        run_experiment(cfg, out=tmp_path / "run", jobs=1)
+    kept = {c.stem for c in (tmp_path / "run" / "cells").glob("*.json")}
+    assert not any("__bad__" in k for k in kept) and "Drift-v0__eval-baseline" in kept
+    with pytest.raises(RunFailedError, match="planned failure"):  # re-run, and fails again
+        resume_run(tmp_path / "run", jobs=1)
+    with pytest.raises(ValueError, match="no run to resume"):
+        resume_run(tmp_path / "nothing")
+    assert main(["resume", str(tmp_path / "nothing")]) == 2

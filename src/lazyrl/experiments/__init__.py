@@ -50,12 +50,14 @@ __all__ = [
     "plot_run",
     "register_experiment",
     "reproduce",
+    "resume_run",
     "run_experiment",
     "zero_action_return",
 ]
 
 _LAZY = {
     "run_experiment": "lazyrl.experiments.runner",
+    "resume_run": "lazyrl.experiments.runner",
     "RunFailedError": "lazyrl.experiments.runner",
     "plot_run": "lazyrl.experiments.plots",
     "reproduce": "lazyrl.experiments.report",

@@ -37,8 +37,10 @@ PLANNING = {"batch_backups": 10, "plan_alpha": 0.3}
 """Shared by every planner: backups in rounds of 10 (one batched call each), and a TD step
 of 0.3 for simulated backups — at the real step's α = 0.8, ps at 100 backups per step let
 the stored values diverge (max Q from −1.6 to +44 in 12 trials, true range [−60, 0])."""
-LARGE_BUDGET = {"backups_per_step": 100, "max_backups_per_step": 400, "plan_tolerance": 0.1,
-                "batch_backups": 20, "plan_alpha": 0.3, "next_action": "best-of"}
+LARGE_BUDGET: dict[str, Any] = {
+    "backups_per_step": 100, "max_backups_per_step": 400, "plan_tolerance": 0.1,
+    "batch_backups": 20, "plan_alpha": 0.3, "next_action": "best-of",
+}
 """``ps-100`` and its control ``dyna-100``: 100 backups per real step, growing to 400 while a
 round still changes a stored value by 0.1 (the issue's "budget that grows while the model and
 the values change fast"), rounds of 20, and the best-of next action. Measured before this

@@ -12,11 +12,12 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import json
+import math
 import os
 import sys
 import time
 import traceback
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -296,7 +297,8 @@ def _tasks(cfg: ExperimentConfig, specs: dict[str, Any]) -> list[_Task]:
     return tasks
 
 
-def _dispatch(tasks: list[_Task], jobs: int, progress: bool, desc: str) -> list[_Result]:
+def _dispatch(tasks: list[_Task], jobs: int, progress: bool, desc: str,
+              on_done: Callable[[_Result], None] | None = None) -> list[_Result]:
     from tqdm.auto import tqdm
 
     bar = tqdm(total=len(tasks), desc=desc, unit="run", disable=not progress, file=sys.stderr)
@@ -304,6 +306,8 @@ def _dispatch(tasks: list[_Task], jobs: int, progress: bool, desc: str) -> list[
 
     def collect(r: _Result) -> None:
         done.append(r)
+        if on_done is not None:
+            on_done(r)
         bar.update()
         if r.error and progress:  # a live notice; the final report repeats it
             bar.write(f"failed: {r.task.name}: {r.error}", file=sys.stderr)
@@ -333,6 +337,53 @@ def _dispatch(tasks: list[_Task], jobs: int, progress: bool, desc: str) -> list[
     finally:
         bar.close()
     return done
+
+
+CELLS_DIR = "cells"
+"""Sub-folder of a run holding one JSON file per finished task (what :func:`resume_run`
+keeps)."""
+
+
+def _cell_path(run_dir: Path, task: _Task) -> Path:
+    return run_dir / CELLS_DIR / f"{task.name}.json"
+
+
+def _save_cell(run_dir: Path, r: _Result) -> None:
+    """Keep a finished task's output (failed tasks are not kept: a resume re-runs them)."""
+    if r.error is not None:
+        return
+    (run_dir / CELLS_DIR).mkdir(exist_ok=True)
+    res.write_json(_cell_path(run_dir, r.task), {
+        "name": r.task.name, "records": r.records, "events": list(r.events),
+        "baseline": r.baseline, "wall_s": r.wall_s,
+    })
+
+
+def _load_cell(run_dir: Path, task: _Task) -> _Result | None:
+    """A finished task's output from its cell file; None when missing or unreadable (an
+    unreadable file is reported and the task runs again, so nothing else is lost)."""
+    path = _cell_path(run_dir, task)
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(data, dict) or data.get("name") != task.name:
+            raise ValueError("it belongs to another task")
+        records = [dict(r) for r in data["records"]]
+        out = _Result(task, records, tuple(data["events"]), dict(data["baseline"]),
+                      float(data["wall_s"]))
+    except (ValueError, KeyError, TypeError) as exc:
+        import warnings
+
+        warnings.warn(f"cell file {path} is unreadable ({exc}); running {task.name} again",
+                      RuntimeWarning, stacklevel=3)
+        return None
+    # JSON has no NaN: missing values come back as None, which the files treat alike
+    for rec in out.records:
+        for k, v in rec.items():
+            if v is None:
+                rec[k] = math.nan
+    return out
 
 
 def _out_dir(cfg: ExperimentConfig, out: str | os.PathLike[str] | None) -> Path:
@@ -466,16 +517,74 @@ def run_experiment(
         },
     }
     res.write_json(run_dir / res.CONFIG_FILE, meta)
-    results = _dispatch(tasks, plan.jobs, show, cfg.name)
-    failures = _write_results(cfg, run_dir, tasks, results, time.perf_counter() - t0)
+    results = _dispatch(tasks, plan.jobs, show, cfg.name,
+                        on_done=lambda r: _save_cell(run_dir, r))
+    return _finish(cfg, run_dir, tasks, results, time.perf_counter() - t0, strict)
+
+
+def _finish(cfg: ExperimentConfig, run_dir: Path, tasks: list[_Task], results: list[_Result],
+            wall_s: float, strict: bool) -> Path:
+    failures = _write_results(cfg, run_dir, tasks, results, wall_s)
     if failures:
         err = RunFailedError(run_dir, failures)
         if strict:
             raise err
         import warnings
 
-        warnings.warn(str(err), RuntimeWarning, stacklevel=2)
+        warnings.warn(str(err), RuntimeWarning, stacklevel=3)
     return run_dir
+
+
+def resume_run(
+    run_dir: str | os.PathLike[str],
+    jobs: int | None = None,
+    *,
+    progress: bool | None = None,
+    strict: bool = True,
+) -> Path:
+    """Finish an interrupted or partly failed run in its own folder.
+
+    The run's ``config.json`` fixes the experiment; every task whose cell file
+    (``cells/<task>.json``, written as each task finishes) is present is kept, the others
+    run, and the run files are rewritten from all of them. Each task seeds itself, so the
+    result equals an uninterrupted run's (``trials.csv`` identical apart from ``wall_s``).
+
+    Raises
+    ------
+    ValueError
+        If ``run_dir`` has no readable ``config.json`` or its experiment no longer
+        validates (the message names it); nothing is written then.
+    RunFailedError
+        When ``strict`` and a task failed again.
+    """
+    path = Path(run_dir)
+    cfg_file = path / res.CONFIG_FILE
+    if not cfg_file.is_file():
+        raise ValueError(f"{str(path)!r} holds no run to resume (no {res.CONFIG_FILE})")
+    try:
+        meta = json.loads(cfg_file.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{cfg_file} is not valid JSON ({exc})") from exc
+    if not isinstance(meta, dict) or "config" not in meta:
+        raise ValueError(f"{cfg_file} has no 'config' entry")
+    cfg = ExperimentConfig.from_dict(meta["config"])
+    n_jobs = _check_jobs(jobs)
+    specs = {str(e.label): _preflight_env(e) for e in cfg.envs}
+    tasks = _tasks(cfg, specs)
+    kept = [c for c in (_load_cell(path, t) for t in tasks) if c is not None]
+    have = {r.task.name for r in kept}
+    todo = [t for t in tasks if t.name not in have]
+    show = sys.stderr.isatty() if progress is None else progress
+    t0 = time.perf_counter()
+    run = meta.setdefault("run", {})
+    run.setdefault("resumed", []).append({
+        "at": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "kept": len(kept), "ran": len(todo), "jobs": n_jobs,
+    })
+    res.write_json(cfg_file, meta)
+    results = kept + (_dispatch(todo, n_jobs, show, cfg.name,
+                                on_done=lambda r: _save_cell(path, r)) if todo else [])
+    return _finish(cfg, path, tasks, results, time.perf_counter() - t0, strict)
 
 
 def _write_results(
@@ -549,4 +658,5 @@ def _write_results(
     return failures
 
 
-__all__ = ["Plan", "RunFailedError", "load_experiment", "prepare", "run_experiment"]
+__all__ = ["Plan", "RunFailedError", "load_experiment", "prepare", "resume_run",
+           "run_experiment"]
