@@ -84,8 +84,8 @@ def run(quick: bool = False) -> dict[str, Any]:
     """Run the benchmark; ``quick`` uses 1,000 instances and two trials per agent."""
     n = 1_000 if quick else N_INSTANCES
     trials = 2 if quick else 10
-    batched = {"backups_per_step": 10, "batch_backups": 10, "plan_alpha": 0.3}
-    configs = [
+    batched: dict[str, Any] = {"backups_per_step": 10, "batch_backups": 10, "plan_alpha": 0.3}
+    configs: list[tuple[str, str, dict[str, Any]]] = [
         ("kr-q (no planning)", "kr-q", {}),
         ("dyna, 10 backups", "dyna", batched),
         ("lookahead, 10 backups", "lookahead", batched),
