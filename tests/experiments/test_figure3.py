@@ -53,5 +53,5 @@ def test_domains_analysis_from_the_files(tmp_path):
     cfg = cfg.resolve(trials=2)
     run_dir = run_experiment(cfg, out=tmp_path / "run", jobs=1, progress=False)
     analysis = analyze_domains(run_dir)
-    assert "| LaneFollowing-v0 | ps | 4 | 1 |" in analysis.markdown  # random always departs
-    assert analysis.claims[0]["measured"] == "4 vs 4" and analysis.claims[0]["holds"] is False
+    assert "| LaneFollowing-v0 | ps | 2 | 4 | 1 |" in analysis.markdown  # random always departs
+    assert analysis.claims[0]["measured"] == "1 vs 1" and analysis.claims[0]["holds"] is False

@@ -307,12 +307,16 @@ def analyze_domains(run_dir: Path) -> Analysis:
     table, claims = [], []
     for env, block in run.summary["envs"].items():
         ref = (block.get("eval") or {}).get("r_ref")
+        rate: dict[str, float] = {}
         for agent, s in block["agents"].items():
-            n_trials = sum((s.get("trials") or {}).values()) or None  # per seed
+            n_trials = sum((s.get("trials") or {}).values()) or None  # over all seeds
+            if n_trials:
+                rate[agent] = s["failures"] / n_trials
             table.append(
                 {
                     "env": env,
                     "agent": agent,
+                    "seeds": len(s.get("seeds") or ()),
                     "failures during learning": s["failures"],
                     "failures per trial": fmt(s["failures"] / n_trials) if n_trials else "–",
                     "final greedy return": fmt((s.get("eval_return_final") or {}).get("mean")),
@@ -321,16 +325,14 @@ def analyze_domains(run_dir: Path) -> Analysis:
                     "ms per real step": _ms_per_step(run, agent, env),
                 }
             )
-        f_ps = block["agents"].get("ps", {}).get("failures")
-        f_kr = block["agents"].get("kr-q", {}).get("failures")
-        if f_ps is not None and f_kr is not None:
+        if "ps" in rate and "kr-q" in rate:  # per trial: the agents may have other seeds
             claims.append(
                 {
                     "claim": f"PS crashes less than model-free kr-q while learning {env}",
                     "source": "paper §1 (the car that must not crash to learn)",
-                    "expected": "failures(ps) < failures(kr-q)",
-                    "measured": f"{f_ps} vs {f_kr}",
-                    "holds": bool(f_ps < f_kr),
+                    "expected": "failures per trial: ps < kr-q",
+                    "measured": f"{fmt(rate['ps'])} vs {fmt(rate['kr-q'])}",
+                    "holds": bool(rate["ps"] < rate["kr-q"]),
                 }
             )
     md = "#### Failures and final greedy returns per domain\n\n" + markdown_table(table)
