@@ -448,3 +448,20 @@ def test_plan_alpha_sets_the_step_of_simulated_backups_only() -> None:
     assert mem.alpha == 1.0  # the memory's own step is untouched
     with pytest.raises(ValueError, match="plan_alpha"):
         chain_planner("random", 0, mem, alpha=0.0)
+
+
+def test_neighbour_sets_of_different_widths_stack_with_empty_slots() -> None:
+    """Verification passes return dense neighbour sets of different widths; the backup takes
+    them row-stacked, padded with non-neighbours that no update can touch."""
+    from lazyrl.planning.sweeping import _stack_neighbours
+
+    a = (np.array([[3, 4]]), np.array([[0.1, 0.2]]), np.array([[0.6, 0.4]]))
+    b = (np.array([[7, 8, 9], [1, 2, 5]]), np.array([[0.3, 0.1, np.inf]] * 2),
+         np.array([[0.5, 0.5, 0.0]] * 2))
+    ids, d2, g = _stack_neighbours([a, b, (np.zeros((0, 1), np.int64), np.zeros((0, 1)),
+                                          np.zeros((0, 1)))])
+    assert ids.shape == d2.shape == g.shape == (3, 3) and ids.dtype == np.int64
+    np.testing.assert_array_equal(ids[0], [3, 4, -1])
+    assert d2[0, 2] == np.inf and g[0, 2] == 0.0
+    np.testing.assert_array_equal(ids[1:], b[0])
+    np.testing.assert_allclose(g.sum(axis=1), 1.0)
