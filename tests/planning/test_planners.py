@@ -303,6 +303,17 @@ def test_budget_and_planner_validation() -> None:
         chain_planner("prioritized", 0, chain_memory(), verify=0)
 
 
+def test_without_the_fallback_an_empty_queue_ends_the_step_s_planning() -> None:
+    mem = chain_memory()
+    planner = chain_planner("prioritized", 0, mem, n_random=0, n_predecessors=0,
+                            own_change=False, fallback=False)
+    planner.plan(terminal_step(mem), Budget(backups=5))
+    assert planner.stats.backups == 0 and planner.stats.fallback_backups == 0
+    fed = chain_planner("prioritized", 0, chain_memory(), fallback=False)
+    fed.plan(terminal_step(fed.memory), Budget(backups=5))
+    assert 0 < fed.stats.backups <= 5 and fed.stats.fallback_backups == 0
+
+
 def test_an_unfed_queue_falls_back_to_random_candidates_and_says_so() -> None:
     mem = chain_memory()
     planner = chain_planner("prioritized", 0, mem, n_random=0, n_predecessors=0,

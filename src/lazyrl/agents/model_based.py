@@ -118,6 +118,9 @@ exploration_decay, exploration_min_scale
     pipeline : bool
         Prioritized: score the candidates of a change in the next round's calls (cheaper)
         instead of before it.
+    fallback : bool
+        Prioritized: back up random candidates when the queue is empty (default), or end
+        the step's planning there.
     plan_alpha : float, optional
         TD step size of the simulated backups (default: ``alpha``, the real step's).
 
@@ -178,6 +181,7 @@ exploration_decay, exploration_min_scale
         random_share: float = 0.0,
         own_change: bool = False,
         pipeline: bool = True,
+        fallback: bool = True,
         plan_alpha: float | None = None,
     ) -> None:
         super().__init__(
@@ -231,7 +235,8 @@ exploration_decay, exploration_min_scale
                 model_term=model_term,
                 verify=check_int(verify, "verify", low=1),
                 random_share=check_real(random_share, "random_share", low=0.0, high=1.0),
-                own_change=bool(own_change), pipeline=bool(pipeline))
+                own_change=bool(own_change), pipeline=bool(pipeline),
+                fallback=bool(fallback))
         self.planner = make_planner(planner, self.memory, self.model, self.candidates, **common)
         self.n_backups_ = 0
         self._reset_model_counters()

@@ -127,6 +127,10 @@ class PrioritizedPlanner(Planner):
         first-order change of its TD error, not only of its target), and add the
         ``n_neighbours`` most changed instances to the candidates.
     n_neighbours : int
+    fallback : bool
+        Back up random candidates when the queue holds nothing above the threshold (the
+        default); False ends the step's planning there instead (measured for the growing
+        budget: the fallback's random backups are where heavy planning drifts).
     """
 
     def __init__(self, *args: Any, n_random: int = 20, n_predecessors: int = 20,
@@ -135,7 +139,7 @@ class PrioritizedPlanner(Planner):
                  n_score_samples: int = 16, verify: int = 2, verify_passes: int = 3,
                  cell_size: float | FloatArray | None = None, pipeline: bool = True,
                  random_share: float = 0.0, own_change: bool = False, n_neighbours: int = 20,
-                 **kw: Any) -> None:
+                 fallback: bool = True, **kw: Any) -> None:
         super().__init__(*args, **kw)
         if int(verify) < 1 or int(verify_passes) < 1:
             raise ValueError(f"verify and verify_passes must be >= 1, got {verify!r}, "
@@ -144,6 +148,7 @@ class PrioritizedPlanner(Planner):
             bool(pipeline)
         self.n_random, self.n_predecessors = int(n_random), int(n_predecessors)
         self.random_share = float(random_share)
+        self.fallback = bool(fallback)
         self.own_change, self.n_neighbours = bool(own_change), int(n_neighbours)
         if not 0.0 <= self.random_share <= 1.0:
             raise ValueError(f"random_share must lie in [0, 1], got {random_share!r}")
@@ -190,17 +195,21 @@ class PrioritizedPlanner(Planner):
             passes += 1
         if changes is not None:  # a round of random backups only: score the candidates
             self._evaluate(*self._none(), obs_w, act_w, changes)
-        if n_chosen < size:  # the random share, and the fallback when nothing is queued
-            o, a = self._draw(size - n_chosen)
-            self.stats.fallback_backups += size_q - n_chosen
+        # the random share, and (unless disabled) the fallback when nothing is queued
+        n_fill = size - n_chosen if self.fallback else n_rand
+        if n_fill > 0:
+            o, a = self._draw(n_fill)
+            self.stats.fallback_backups += n_fill - n_rand
             ev = self._evaluate(o, a, *self._none(), None)
             chosen.append((o, a, *ev[:4], *ev[5:]))
+        if not chosen or sum(c[0].shape[0] for c in chosen) == 0:
+            return 0  # nothing worth a backup: this step's planning ends
         obs_b, act_b, nxt, r, p, q_next = (
             np.concatenate(c) for c in zip(*(c[:6] for c in chosen), strict=True))
         res = self.backup(obs_b, act_b, outcome=(nxt, r, p), q_next=q_next,
                           neighbours=_stack_neighbours([c[6:] for c in chosen]))
         self._pending.add(res.indices, res.delta_q, obs_b)
-        return size
+        return int(obs_b.shape[0])
 
     def _evaluate(self, obs_q: FloatArray, act_q: FloatArray, obs_w: FloatArray,
                   act_w: FloatArray, changes: _Changes | None) -> tuple[Any, ...]:
