@@ -230,7 +230,7 @@ def _multi_target_log_density(targets: FloatArray, mean_fn: Any, sigma: FloatArr
 
     def log_target(psi: FloatArray) -> FloatArray:
         s, a = psi[:, :od], psi[:, od:]
-        inside = np.all((a >= lo) & (a <= hi), axis=1)
+        inside = inside_box(a, lo, hi)
         mu = np.asarray(mean_fn(s, np.clip(a, lo, hi)), dtype=np.float64)
         zl = (targets - mu) * inv_sig
         zp = (s - prior_mean) * inv_sd
