@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from lazyrl.agents import make_agent
-from lazyrl.experiments.figure3 import LARGE_BUDGET
+from lazyrl.experiments.figure3 import LARGE_BUDGET, PS_LARGE
 
 N_INSTANCES = 10_000
 TARGET_STEP_MS = 1.0
@@ -92,7 +92,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         ("ps, 10 backups", "ps", batched),
         ("ps, 10 backups, 1 per round", "ps", {**batched, "batch_backups": 1}),
         ("ps, 10 backups, best-of", "ps", {**batched, "next_action": "best-of"}),
-        ("ps-100 (fig3: 100 growing to 400, best-of)", "ps", dict(LARGE_BUDGET)),
+        ("ps-100 (fig3: 100 growing to 400, best-of, no fallback)", "ps", dict(PS_LARGE)),
         ("dyna-100 (same budget)", "dyna", dict(LARGE_BUDGET)),
     ]
     rows = [_measure(label, name, params, trials, n) for label, name, params in configs]

@@ -48,6 +48,13 @@ was chosen (10 seeds × 4–8 trials, CC-B, outside the runner): with the paper'
 fixed backups per step gave greedy scores that reached 0.9–0.97 by trial 2 and then fell,
 for some seeds to 0.27–0.47 by trial 8 (the backups evaluate â's policy); best-of held
 0.83–0.98."""
+PS_LARGE: dict[str, Any] = {**LARGE_BUDGET, "fallback": False}
+"""``ps-100``: the large budget without the random fallback once the queue is empty. With
+the fallback (fig3 at c0ccbb4), ps-100's median greedy score was 0.96–0.98 from trial 2 to
+50 and 0.59 at trial 100, as the fallback's share of backups rose from 0 to 0.2–0.4 once the
+queue starved; on the six seeds that ended below 0.9, ``fallback=False`` gave final scores
+0.90–0.99 (outside the runner). ``dyna-100`` keeps :data:`LARGE_BUDGET`: random backups are
+what it is."""
 SCORE_TARGET = 0.9
 EARLY = (1, 20)
 
@@ -72,7 +79,7 @@ def config() -> ExperimentConfig:
         *_planners(),
         AgentConfig(f"ps@{MS_PER_STEP:g}ms", "ps", timed),
         AgentConfig(f"dyna@{MS_PER_STEP:g}ms", "dyna", timed),
-        AgentConfig("ps-100", "ps", LARGE_BUDGET),
+        AgentConfig("ps-100", "ps", PS_LARGE),
         AgentConfig("dyna-100", "dyna", LARGE_BUDGET),
     )
     return ExperimentConfig(
