@@ -130,6 +130,26 @@ def test_bad_parameters_raise(env: gym.Env) -> None:
         ModelBasedAgent(env, structure="x' = x + v")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="predecessors"):
         ModelBasedAgent(env, predecessors="exact")
+    with pytest.raises(ValueError, match="plan_inserts_per_step"):
+        ModelBasedAgent(env, plan_inserts_per_step=-2)
+
+
+@pytest.mark.parametrize("name", ["ps", "dyna"])
+def test_an_insert_allowance_bounds_the_memory_growth_from_planning(name: str) -> None:
+    """Cart-pole (ψ in five dimensions): unlimited, nearly every simulated backup stores an
+    instance; with an allowance of 1 per real step, at most one does."""
+    grown = {}
+    for cap in (None, 1):
+        env = gym.make("lazyrl/CartPole-v0")
+        agent = make_agent(name, env, seed=0, backups_per_step=10, batch_backups=10,
+                           plan_after=5, plan_inserts_per_step=cap)
+        recs = agent.learn(env, trials=3).history_
+        steps = sum(int(r["length"]) for r in recs)
+        plan_inserts = sum(int(r["plan_inserts"]) for r in recs)
+        grown[cap] = (plan_inserts, steps)
+    free, capped = grown[None], grown[1]
+    assert capped[0] <= capped[1]
+    assert free[0] > 3 * free[1], free  # the problem the allowance exists for
 
 
 def test_same_seed_same_learning(env: gym.Env) -> None:

@@ -219,6 +219,27 @@ def test_update_batch_simultaneous_semantics():
     assert rb.new_indices[0] == 0 and rb.delta_q[-1] == pytest.approx(1.0)
 
 
+def test_update_batch_max_inserts_stores_the_first_rows_that_pass_and_nothing_else():
+    mem, _ = _memory(epsilon=1e9)
+    capped = pickle.loads(pickle.dumps(mem))
+    rng = np.random.default_rng(5)
+    obs = rng.uniform(OBS_LO, OBS_HI, (12, 3))
+    act = rng.uniform(ACT_LO, ACT_HI, (12, 1))
+    tg = rng.normal(0.0, 1.0, 12)
+    free = mem.update_batch(obs, act, tg, insert="if_no_neighbour")
+    passing = np.flatnonzero(free.inserted)
+    assert passing.size >= 3  # the test needs rows to cut
+    got = capped.update_batch(obs, act, tg, insert="if_no_neighbour", max_inserts=2)
+    np.testing.assert_array_equal(np.flatnonzero(got.inserted), passing[:2])
+    assert capped.n_instances == mem.n_instances - (passing.size - 2)
+    np.testing.assert_array_equal(got.td_errors, free.td_errors)  # the TD part is the same
+    n = capped.n_instances
+    none = capped.update_batch(obs, act, tg, insert="always", max_inserts=0)
+    assert not none.inserted.any() and capped.n_instances == n
+    with pytest.raises(ValueError, match="max_inserts"):
+        capped.update_batch(obs, act, tg, max_inserts=-1)
+
+
 def test_update_batch_with_given_neighbours_and_step_equals_the_plain_call():
     """What the prioritized planner hands over (``smooth_dense`` of the rows, a per-call
     ``alpha``) changes nothing but the cost; wrong shapes are refused and change nothing."""

@@ -303,6 +303,35 @@ def test_budget_and_planner_validation() -> None:
         chain_planner("prioritized", 0, chain_memory(), verify=0)
 
 
+@pytest.mark.parametrize("kind", ["prioritized", "random", "lookahead"])
+def test_an_insert_allowance_caps_what_one_real_step_s_planning_stores(kind: str) -> None:
+    """Simulated backups into an empty stretch of the chain each store an instance; an
+    allowance of 2 per real step stores 2 per step and then updates without inserting."""
+    def planner(**kw: Any) -> Any:
+        mem = InstanceQ([0.0], [1.0], [-1.0], [1.0], k=1, tau=0.02, radius=40.0, alpha=1.0,
+                        min_distance=0.5)
+        mem.add_instances([[0.95, 0.0]], [0.0])
+        cand = RandomCandidates([0.0], [1.0], [-1.0], [1.0])
+        return make_planner(kind, mem, ChainModel(), cand, gamma=GAMMA,
+                            rng=np.random.default_rng(0), **kw)
+
+    def step(mem: InstanceQ) -> RealStep:  # a real step at the chain's start, not terminal
+        res = mem.update([0.05], [0.0], 0.0, insert="never")
+        return RealStep(np.array([0.05]), np.zeros(1), np.array([0.15]), False, np.zeros(1),
+                        {}, res.indices, res.delta_q)
+
+    free, capped = planner(), planner(inserts_per_step=2)
+    for p in (free, capped):
+        for _ in range(3):
+            p.plan(step(p.memory), Budget(backups=10))
+    assert free.stats.plan_inserts > 6, free.stats.plan_inserts
+    assert capped.stats.plan_inserts == 6
+    assert capped.memory.n_instances == 1 + 6
+    assert capped.stats.backups == free.stats.backups  # the backups themselves still run
+    with pytest.raises(ValueError, match="plan_inserts_per_step"):
+        planner(inserts_per_step=-1)
+
+
 def test_without_the_fallback_an_empty_queue_ends_the_step_s_planning() -> None:
     mem = chain_memory()
     planner = chain_planner("prioritized", 0, mem, n_random=0, n_predecessors=0,

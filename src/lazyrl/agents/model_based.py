@@ -123,6 +123,11 @@ exploration_decay, exploration_min_scale
         the step's planning there.
     plan_alpha : float, optional
         TD step size of the simulated backups (default: ``alpha``, the real step's).
+    plan_inserts_per_step : int, optional
+        Most new instances the simulated backups of one real step may store (default: no
+        limit; each still needs no neighbour within ``min_distance · τ``). Beyond the paper:
+        in four or more dimensions nearly every simulated backup is that far from the
+        memory, and without a limit the memory grows by about one instance per backup.
 
     Attributes
     ----------
@@ -183,6 +188,7 @@ exploration_decay, exploration_min_scale
         pipeline: bool = True,
         fallback: bool = True,
         plan_alpha: float | None = None,
+        plan_inserts_per_step: int | None = None,
     ) -> None:
         super().__init__(
             env, seed, smoother=smoother, gamma=gamma, kernel=kernel, tau=tau, k=k,
@@ -220,7 +226,9 @@ exploration_decay, exploration_min_scale
             "batch": check_int(batch_backups, "batch_backups", low=1),
             "next_action": next_action,
             "alpha": None if plan_alpha is None else check_real(plan_alpha, "plan_alpha",
-                                                                low=0.0, high=1.0)}
+                                                                low=0.0, high=1.0),
+            "inserts_per_step": None if plan_inserts_per_step is None else check_int(
+                plan_inserts_per_step, "plan_inserts_per_step", low=0)}
         if planner == "lookahead":
             common["depth"] = check_int(lookahead_depth, "lookahead_depth", low=1)
         elif planner == "prioritized":

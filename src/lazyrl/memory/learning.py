@@ -104,6 +104,7 @@ def update_batch(
     mem: InstanceQ, obs: ArrayLike, actions: ArrayLike, targets: ArrayLike, insert: str,
     alpha: float | None = None,
     neighbours: tuple[IntArray, FloatArray, FloatArray] | None = None,
+    max_inserts: int | None = None,
 ) -> BatchUpdateResult:
     """TD updates of many (s, a) pairs with *simultaneous* semantics.
 
@@ -112,8 +113,11 @@ def update_batch(
     ``insert`` rule (against the pre-batch memory) are stored. With
     ``"if_no_neighbour"`` a row is also skipped when an earlier stored row of the same
     batch lies within ``min_distance · τ``. Equal to a loop of :meth:`InstanceQ.update` when no two
-    rows share a neighbour and nothing is inserted.
+    rows share a neighbour and nothing is inserted. ``max_inserts`` stores at most that many
+    of the rows that pass, the first in batch order.
     """
+    if max_inserts is not None and int(max_inserts) < 0:
+        raise ValueError(f"max_inserts must be None or >= 0, got {max_inserts!r}")
     zs, za = mem._scale(obs, actions)
     tg = np.asarray(targets, dtype=np.float64).reshape(-1)
     if zs.shape[0] != za.shape[0] or tg.size != za.shape[0] or not np.isfinite(tg).all():
@@ -145,6 +149,8 @@ def update_batch(
             if all(np.sum((z[r] - z[j]) ** 2) > mem._min_d2 for j in keep):
                 keep.append(int(r))
         rows = np.asarray(keep, dtype=np.int64)
+    if max_inserts is not None:
+        rows = rows[: int(max_inserts)]
     inserted = np.zeros(tg.size, dtype=bool)
     new_ids = np.full(tg.size, -1, dtype=np.int64)
     if rows.size:

@@ -331,6 +331,7 @@ class InstanceQ:
         self, obs: ArrayLike, actions: ArrayLike, targets: ArrayLike, *, insert: str = "novelty",
         alpha: float | None = None,
         neighbours: tuple[IntArray, FloatArray, FloatArray] | None = None,
+        max_inserts: int | None = None,
     ) -> BatchUpdateResult:
         """TD updates of many (s, a) pairs with *simultaneous* semantics.
 
@@ -344,9 +345,11 @@ class InstanceQ:
         ``alpha`` overrides the memory's step size for this batch (simulated backups);
         ``neighbours`` is :meth:`smooth_dense` of the same rows on the memory as it is now,
         when the caller has it (the prioritized planner computed it with the backups' TD
-        errors), and saves the query.
+        errors), and saves the query. ``max_inserts`` stores at most that many of the rows
+        that pass the rule, the first in batch order (a planner's insertion allowance).
         """
-        return learning.update_batch(self, obs, actions, targets, insert, alpha, neighbours)
+        return learning.update_batch(self, obs, actions, targets, insert, alpha, neighbours,
+                                     max_inserts)
 
     def _insert(self, z: FloatArray, value: float, protect: IntArray) -> tuple[int, int]:
         """Store scaled ψ ``z (dim,)`` with ``value`` (:func:`lazyrl.memory.learning.store`);

@@ -174,7 +174,7 @@ def model_backup(memory: Any, model: MeanModel, obs: ArrayLike, actions: ArrayLi
                  insert: str = "if_no_neighbour", outcome: Any = None,
                  next_acts: ArrayLike | None = None,
                  q_next: ArrayLike | None = None, alpha: float | None = None,
-                 neighbours: Any = None) -> BackupResult:
+                 neighbours: Any = None, max_inserts: int | None = None) -> BackupResult:
     """Value-propagate a batch of ψ = (s, a) with the model (paper §3–§4, DESIGN.md).
 
     Parameters
@@ -207,6 +207,9 @@ def model_backup(memory: Any, model: MeanModel, obs: ArrayLike, actions: ArrayLi
         :meth:`~lazyrl.memory.InstanceQ.smooth_dense` at ``(obs, actions)`` on the memory as
         it is (the prioritized planner has it from verifying the rows): saves the update's
         query.
+    max_inserts : int, optional
+        Store at most this many new instances, the first rows in batch order that pass
+        ``insert`` (the planner's per-step allowance).
 
     Returns
     -------
@@ -230,7 +233,8 @@ def model_backup(memory: Any, model: MeanModel, obs: ArrayLike, actions: ArrayLi
     else:
         qn = np.asarray(memory.predict(nxt, np.atleast_2d(next_acts)), dtype=np.float64)
     y = bellman_target(r, p, qn, gamma)
-    res = memory.update_batch(s, a, y, insert=insert, alpha=alpha, neighbours=neighbours)
+    res = memory.update_batch(s, a, y, insert=insert, alpha=alpha, neighbours=neighbours,
+                              max_inserts=max_inserts)
     return BackupResult(y, np.asarray(res.td_errors), np.asarray(res.indices, dtype=np.int64),
                         np.asarray(res.delta_q), int(np.count_nonzero(res.inserted)), nxt, p)
 

@@ -139,11 +139,18 @@ class Planner(abc.ABC):
         Insertion rule of simulated backups (default: only where no neighbour is near).
     alpha : float, optional
         TD step size of simulated backups (default: the memory's, as for a real step).
+    inserts_per_step : int, optional
+        Most new instances the simulated backups of one real step may store (default: no
+        limit beyond ``insert``). In four or more dimensions nearly every simulated backup
+        lands where no instance lies within the minimum distance, so without a limit the
+        memory grows by about one instance per backup (DESIGN.md "Prioritized sweeping",
+        the prototype's lesson); a limit makes it grow with the real experience instead.
     """
 
     def __init__(self, memory: Any, model: Any, candidates: RandomCandidates, *, gamma: float,
                  rng: np.random.Generator, batch: int = 1, next_action: str = "cheap",
-                 insert: str = "if_no_neighbour", alpha: float | None = None) -> None:
+                 insert: str = "if_no_neighbour", alpha: float | None = None,
+                 inserts_per_step: int | None = None) -> None:
         if int(batch) < 1:
             raise ValueError(f"batch_backups must be >= 1, got {batch!r}")
         self.memory, self.model, self.candidates = memory, model, candidates
@@ -152,6 +159,12 @@ class Planner(abc.ABC):
         if alpha is not None and not (math.isfinite(alpha) and 0.0 < alpha <= 1.0):
             raise ValueError(f"plan_alpha must be None or in (0, 1], got {alpha!r}")
         self.alpha = alpha
+        if inserts_per_step is not None and (isinstance(inserts_per_step, bool)
+                                             or int(inserts_per_step) < 0):
+            raise ValueError(f"plan_inserts_per_step must be None or an int >= 0, "
+                             f"got {inserts_per_step!r}")
+        self.inserts_per_step = None if inserts_per_step is None else int(inserts_per_step)
+        self._insert_room: int | None = self.inserts_per_step
         self.stats = PlanStats()
         self.last_change_ = np.inf  # largest |ΔQ| of the last round (Budget's growth test)
         self._round_change = 0.0
@@ -160,6 +173,7 @@ class Planner(abc.ABC):
         """Spend ``budget`` on simulated backups after the real ``step``."""
         start = time.perf_counter()
         deadline = None if budget.seconds is None else start + budget.seconds
+        self._insert_room = self.inserts_per_step
         self._begin(step)
         done = 0
         cap = budget.cap
@@ -203,10 +217,12 @@ class Planner(abc.ABC):
         t0 = time.perf_counter()
         res = model_backup(self.memory, self.model, obs, act, self.gamma,
                            next_action=self.next_action, insert=self.insert, alpha=self.alpha,
-                           **kw)
+                           max_inserts=self._insert_room, **kw)
         self.stats.backup_s += time.perf_counter() - t0
         self.stats.backups += int(np.shape(obs)[0])
         self.stats.plan_inserts += res.n_inserted
+        if self._insert_room is not None:
+            self._insert_room -= res.n_inserted
         if res.delta_q.size:
             self._round_change = max(self._round_change, float(np.max(np.abs(res.delta_q))))
         return res
