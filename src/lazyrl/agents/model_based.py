@@ -128,6 +128,11 @@ exploration_decay, exploration_min_scale
         limit; each still needs no neighbour within ``min_distance · τ``). Beyond the paper:
         in four or more dimensions nearly every simulated backup is that far from the
         memory, and without a limit the memory grows by about one instance per backup.
+        The limit has a price, measured on LaneFollowing-v0 (10 backups per step, 20
+        trials, seeds 0 and 1): at 1 per step the memory after 20 trials fell from
+        66–74k instances to 0.8–12.6k, but lane departures rose from 10 and 9 to 10 and 20
+        (ps) and from 7 and 9 to 19 and 15 (dyna): the simulated inserts are how the model's
+        values reach states the car has not visited.
 
     Attributes
     ----------

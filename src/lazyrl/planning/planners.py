@@ -144,7 +144,9 @@ class Planner(abc.ABC):
         limit beyond ``insert``). In four or more dimensions nearly every simulated backup
         lands where no instance lies within the minimum distance, so without a limit the
         memory grows by about one instance per backup (DESIGN.md "Prioritized sweeping",
-        the prototype's lesson); a limit makes it grow with the real experience instead.
+        the prototype's lesson); a limit makes it grow with the real experience instead,
+        at a cost in learning speed (:class:`~lazyrl.agents.model_based.ModelBasedAgent`
+        gives the measurement).
     """
 
     def __init__(self, memory: Any, model: Any, candidates: RandomCandidates, *, gamma: float,
