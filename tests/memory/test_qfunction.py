@@ -219,13 +219,17 @@ def test_update_batch_simultaneous_semantics():
     assert rb.new_indices[0] == 0 and rb.delta_q[-1] == pytest.approx(1.0)
 
 
+def _batch_rows(seed: int, n: int = 12) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` random (obs, action, target) rows inside the test memory's box."""
+    rng = np.random.default_rng(seed)
+    return (rng.uniform(OBS_LO, OBS_HI, (n, 3)), rng.uniform(ACT_LO, ACT_HI, (n, 1)),
+            rng.normal(0.0, 1.0, n))
+
+
 def test_update_batch_max_inserts_stores_the_first_rows_that_pass_and_nothing_else():
     mem, _ = _memory(epsilon=1e9)
     capped = pickle.loads(pickle.dumps(mem))
-    rng = np.random.default_rng(5)
-    obs = rng.uniform(OBS_LO, OBS_HI, (12, 3))
-    act = rng.uniform(ACT_LO, ACT_HI, (12, 1))
-    tg = rng.normal(0.0, 1.0, 12)
+    obs, act, tg = _batch_rows(5)
     free = mem.update_batch(obs, act, tg, insert="if_no_neighbour")
     passing = np.flatnonzero(free.inserted)
     assert passing.size >= 3  # the test needs rows to cut
@@ -245,10 +249,7 @@ def test_update_batch_with_given_neighbours_and_step_equals_the_plain_call():
     ``alpha``) changes nothing but the cost; wrong shapes are refused and change nothing."""
     mem, _ = _memory(epsilon=1e9)
     plain = pickle.loads(pickle.dumps(mem))
-    rng = np.random.default_rng(4)
-    obs = rng.uniform(OBS_LO, OBS_HI, (12, 3))
-    act = rng.uniform(ACT_LO, ACT_HI, (12, 1))
-    tg = rng.normal(0.0, 1.0, 12)
+    obs, act, tg = _batch_rows(4)
     nb = mem.smooth_dense(obs, act)
     assert nb[0].shape == nb[1].shape == nb[2].shape and nb[0].shape[0] == 12
     before = mem.values_.copy()
