@@ -14,3 +14,8 @@ def test_quick_run_reports_the_planning_figures():
     assert 0.0 < ps["priority_share"] < 1.0 and ps["priority_evals_per_s"] > 0
     assert ps["backups_per_s"] > 0 and rows["kr-q (no planning)"]["plan_ms_per_step"] == 0
     assert any("priorities" in n for n in result["notes"])
+    # the time outside planning is reported too, and the floor note is built from it
+    assert ps["act_ms_per_step"] > 0 and ps["model_ms_per_step"] > 0
+    assert ps["act_ms_per_step"] + ps["model_ms_per_step"] + ps["plan_ms_per_step"] \
+        <= ps["ms_per_real_step"]
+    assert any(n.startswith("floor without planning") for n in result["notes"])

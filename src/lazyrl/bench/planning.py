@@ -70,6 +70,9 @@ def _measure(label: str, name: str, params: dict[str, Any], trials: int, n: int)
         "real_steps": steps,
         "ms_per_real_step": 1000.0 * wall / steps,
         "plan_ms_per_step": 1000.0 * plan / steps,
+        # outside planning: choosing the action (the greedy search) and the model's update
+        "act_ms_per_step": 1000.0 * sum(r.get("act_s", 0.0) for r in hist) / steps,
+        "model_ms_per_step": 1000.0 * sum(r.get("model_s", 0.0) for r in hist) / steps,
         "backups_per_real_step": backups / steps,
         "backups_per_s": backups / plan if plan > 0 else None,
         "priority_evals_per_s": evals / prio if prio > 0 else None,
@@ -99,11 +102,17 @@ def run(quick: bool = False) -> dict[str, Any]:
     ps = next(r for r in rows if r["agent"] == "ps, 10 backups")
     step_ok = ps["ms_per_real_step"] <= TARGET_STEP_MS
     share_ok = (ps["priority_share"] or 0.0) <= TARGET_PRIORITY_SHARE
+    kr = rows[0]
+    floor = kr["ms_per_real_step"] + ps["model_ms_per_step"]
     notes = [
         f"CC-B, memory pre-filled with {n} instances, model fitted on 200 transitions; "
         f"{trials} trial(s) of 40 steps per agent",
         f"target: a real step with 10 backups ≤ {TARGET_STEP_MS} ms — ps measured "
         f"{ps['ms_per_real_step']:.2f} ms: {'met' if step_ok else 'missed'}",
+        f"floor without planning: kr-q's step {kr['ms_per_real_step']:.2f} ms + the model "
+        f"update {ps['model_ms_per_step']:.2f} ms = {floor:.2f} ms, leaving "
+        f"{TARGET_STEP_MS - floor:.2f} ms for 10 backups; ps planned "
+        f"{ps['plan_ms_per_step']:.2f} ms",
         f"target: priorities ≤ {TARGET_PRIORITY_SHARE:.0%} of planning time — ps measured "
         f"{(ps['priority_share'] or 0):.1%}: "
         f"{'met' if share_ok else 'missed'}",
