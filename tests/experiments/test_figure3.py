@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from lazyrl.experiments.catalog import get_experiment
-from lazyrl.experiments.figure3 import CC_B, trials_to_score
+from lazyrl.experiments.figure3 import CC_B, median_scores, trials_to_score
 
 
 def test_trials_to_score_takes_the_first_evaluation_reaching_the_target():
@@ -21,6 +21,17 @@ def test_trials_to_score_takes_the_first_evaluation_reaching_the_target():
     assert trials_to_score(rows, CC_B, "dyna", 0.9) == [1.0]
 
 
+def test_median_scores_take_the_median_over_seeds_of_evaluated_trials_only():
+    rows = [
+        {"env": CC_B, "agent": "ps-100", "seed": s, "trial": t, "eval_score": v}
+        for s, scores in enumerate(([0.1, 0.95, 0.2], [0.3, 0.97, 0.9], [0.5, 0.99, None]))
+        for t, v in zip((1, 2, 3), scores, strict=True)
+    ]
+    rows.append({"env": CC_B, "agent": "ps", "seed": 0, "trial": 2, "eval_score": -5.0})
+    got = median_scores(rows, CC_B, "ps-100", (2, 3, 4))
+    assert got == {2: 0.97, 3: 0.55}  # seed 2 has no score at 3; nobody was evaluated at 4
+
+
 def test_configs():
     fig3 = get_experiment("fig3-prioritized-sweeping")
     labels = [a.label for a in fig3.agents]
@@ -29,6 +40,9 @@ def test_configs():
     assert {a.agent for a in timed} == {"ps", "dyna"}
     assert len({a.params["ms_per_step"] for a in timed}) == 1
     assert fig3.seeds == 10 and fig3.trials == 100 and fig3.eval_first == 20
+    large = {a.label: a.params for a in fig3.agents if a.label in ("ps-100", "dyna-100")}
+    assert large["ps-100"]["fallback"] is False and "fallback" not in large["dyna-100"]
+    assert {k: v for k, v in large["ps-100"].items() if k != "fallback"} == large["dyna-100"]
     domains = get_experiment("domains")
     assert {e.label: e.trials for e in domains.envs} == {
         "CartPole-v0": 100,

@@ -257,9 +257,47 @@ def analyze(run_dir: Path) -> Analysis:
                 "holds": bool(med("ps-100") <= 2),
             }
         )
+    if "ps-100" in ttt:
+        last = median_scores(run.rows, CC_B, "ps-100", (trials,)).get(trials, np.nan)
+        claims.append(
+            {
+                "claim": "ps-100 keeps a median normalized score of 0.9 to the last trial",
+                "source": "beyond the paper (stability of heavy planning)",
+                "expected": "≥ 0.9",
+                "measured": fmt(last),
+                "holds": bool(last >= SCORE_TARGET),
+            }
+        )
     md = "#### Figure 3 agents on CC-B (mean [95 % CI] over seeds)\n\n" + markdown_table(table)
+    md += "\n\n" + _score_table(run, CC_B, trials)
     md += "\n\n" + _planning_stats(run, CC_B)
     return Analysis(claims, md)
+
+
+def median_scores(rows: list[dict[str, Any]], env: str, agent: str,
+                  points: tuple[int, ...]) -> dict[int, float]:
+    """The median over seeds of the greedy evaluation's normalized score after each trial
+    in ``points`` that was evaluated (trials nobody evaluated are left out)."""
+    got: dict[int, list[float]] = {}
+    for r in rows:
+        t = int(r["trial"])
+        score = r.get("eval_score")
+        if (r["env"] == env and r["agent"] == agent and t in points and score is not None
+                and np.isfinite(score)):
+            got.setdefault(t, []).append(float(score))
+    return {t: float(np.median(v)) for t, v in sorted(got.items())}
+
+
+def _score_table(run: Any, env: str, trials: int) -> str:
+    """Median greedy score after selected trials: where an agent gets to, and whether it
+    stays there (heavy planning drifted late in earlier runs)."""
+    points = tuple(t for t in (1, 2, 5, 10, 20, 50, 75, trials) if t <= trials)
+    table = []
+    for agent in run.summary["envs"][env]["agents"]:
+        med = median_scores(run.rows, env, agent, points)
+        table.append({"agent": agent, **{f"trial {t}": fmt(med.get(t)) for t in points}})
+    return ("#### Median normalized greedy score over seeds, after trial …\n\n"
+            + markdown_table(table))
 
 
 def _ci(stats: dict[str, Any]) -> str:
