@@ -175,6 +175,23 @@ def test_checkpoint_round_trip_continues_identically(env: gym.Env, tmp_path: obj
     assert len(twin.planner.queue) == len(agent.planner.queue)
 
 
+def test_a_checkpoint_from_before_the_newer_planner_options_still_learns(env: gym.Env) -> None:
+    """A pickled planner written before ``fallback`` and ``plan_inserts_per_step`` existed
+    lacks those attributes; loading it gives the behaviour of that time (no limit, the
+    fallback on), the same as a new agent's defaults."""
+    import pickle
+
+    agent = make_agent("ps", env, seed=5, backups_per_step=3)
+    agent.learn(env, 1)
+    blob = pickle.dumps((agent, env))  # the env too: its random stream continues
+    (new, env_new), (old, env_old) = pickle.loads(blob), pickle.loads(blob)
+    for name in ("fallback", "inserts_per_step", "_insert_room"):
+        del old.planner.__dict__[name]  # as an older checkpoint has it
+    new.learn(env_new, 2)
+    old.learn(env_old, 2)
+    assert [r["return"] for r in old.history_] == [r["return"] for r in new.history_]
+
+
 def test_the_structure_defaults_to_the_env_s_and_a_generic_env_works() -> None:
     env = gym.make(CC)
     agent = make_agent("dyna", env, seed=0)

@@ -149,6 +149,11 @@ class Planner(abc.ABC):
         gives the measurement).
     """
 
+    # Defaults of options added after checkpoints were first written: an older pickled
+    # planner has no such attribute and reads these (its behaviour then, unchanged).
+    inserts_per_step: int | None = None
+    _insert_room: int | None = None
+
     def __init__(self, memory: Any, model: Any, candidates: RandomCandidates, *, gamma: float,
                  rng: np.random.Generator, batch: int = 1, next_action: str = "cheap",
                  insert: str = "if_no_neighbour", alpha: float | None = None,

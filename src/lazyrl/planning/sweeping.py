@@ -133,6 +133,8 @@ class PrioritizedPlanner(Planner):
         budget: the fallback's random backups are where heavy planning drifts).
     """
 
+    fallback: bool = True  # what a checkpoint written before the option was added reads
+
     def __init__(self, *args: Any, n_random: int = 20, n_predecessors: int = 20,
                  predecessors: Predecessors | None = None, queue_capacity: int = 1000,
                  queue_threshold: float = 1e-6, model_term: str = "pathwise",
