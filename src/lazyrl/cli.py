@@ -65,7 +65,7 @@ def _parser() -> _Parser:
     resume.add_argument("--jobs", type=_positive, help="parallel worker processes")
     resume.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    plot = sub.add_parser("plot", help="redraw a run folder's plots from its files")
+    plot = sub.add_parser("plot", help="redraw a run folder's plots and analysis from its files")
     plot.add_argument("run_dir")
 
     rep = sub.add_parser("reproduce", help="run the paper's experiments and write report.md")
@@ -130,9 +130,13 @@ def _cmd_resume(args: argparse.Namespace) -> int:
 
 def _cmd_plot(args: argparse.Namespace) -> int:
     from lazyrl.experiments.plots import plot_run
+    from lazyrl.experiments.runner import reanalyze
 
     for p in plot_run(args.run_dir):
         print(f"wrote {p}")
+    analysis = reanalyze(args.run_dir)
+    if analysis is not None:
+        print(f"wrote {analysis}")
     return 0
 
 

@@ -69,3 +69,20 @@ def test_domains_analysis_from_the_files(tmp_path):
     analysis = analyze_domains(run_dir)
     assert "| LaneFollowing-v0 | ps | 2 | 4 | 1 |" in analysis.markdown  # random always departs
     assert analysis.claims[0]["measured"] == "1 vs 1" and analysis.claims[0]["holds"] is False
+
+    # reanalyze (``lazyrl plot``) rewrites the analysis from the files alone
+    import json
+
+    from lazyrl.experiments.runner import reanalyze
+
+    md_file, summary_file = run_dir / "analysis.md", run_dir / "summary.json"
+    written = md_file.read_text(encoding="utf-8")
+    data_before = (run_dir / "trials.csv").read_bytes()
+    md_file.unlink()
+    summary = json.loads(summary_file.read_text(encoding="utf-8"))
+    claims = summary.pop("claims")
+    summary_file.write_text(json.dumps(summary), encoding="utf-8")
+    assert reanalyze(run_dir) == md_file
+    assert md_file.read_text(encoding="utf-8") == written
+    assert json.loads(summary_file.read_text(encoding="utf-8"))["claims"] == claims
+    assert (run_dir / "trials.csv").read_bytes() == data_before

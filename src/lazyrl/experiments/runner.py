@@ -658,5 +658,30 @@ def _write_results(
     return failures
 
 
-__all__ = ["Plan", "RunFailedError", "load_experiment", "prepare", "resume_run",
+def reanalyze(run_dir: str | os.PathLike[str]) -> Path | None:
+    """Rewrite a finished run's ``analysis.md`` and the claims in its ``summary.json`` with
+    the experiment's analysis hook as the code has it now (the data files are not touched).
+
+    Returns the analysis file, or None when the run's experiment has no analysis hook.
+
+    Raises
+    ------
+    ValueError
+        If ``run_dir`` is not a readable run folder (the message names the missing file).
+    """
+    run = res.load_run(run_dir)
+    spec = run.config.get("analysis")
+    if not spec:
+        return None
+    analysis = res.run_analysis(str(spec), run.path)  # fails before anything is written
+    summary = dict(run.summary)
+    summary["claims"] = analysis.claims
+    summary["analysis_markdown"] = analysis.markdown
+    out = run.path / ANALYSIS_FILE
+    out.write_text(analysis.markdown, encoding="utf-8")
+    res.write_json(run.path / res.SUMMARY_FILE, summary)
+    return out
+
+
+__all__ = ["Plan", "RunFailedError", "load_experiment", "prepare", "reanalyze", "resume_run",
            "run_experiment"]
