@@ -132,6 +132,9 @@ def test_bad_parameters_raise(env: gym.Env) -> None:
         ModelBasedAgent(env, predecessors="exact")
     with pytest.raises(ValueError, match="plan_inserts_per_step"):
         ModelBasedAgent(env, plan_inserts_per_step=-2)
+    with pytest.raises(ValueError, match="batch_update"):
+        ModelBasedAgent(env, batch_update="median")
+    assert ModelBasedAgent(env, batch_update="sum").memory.batch_update == "sum"
 
 
 @pytest.mark.parametrize("name", ["ps", "dyna"])
@@ -177,8 +180,8 @@ def test_checkpoint_round_trip_continues_identically(env: gym.Env, tmp_path: obj
 
 def test_a_checkpoint_from_before_the_newer_planner_options_still_learns(env: gym.Env) -> None:
     """A pickled planner written before ``fallback`` and ``plan_inserts_per_step`` existed
-    lacks those attributes; loading it gives the behaviour of that time (no limit, the
-    fallback on), the same as a new agent's defaults."""
+    lacks those attributes (its memory lacks ``batch_update``); loading it gives the
+    behaviour of that time (no limit, the fallback on, summed batch changes)."""
     import pickle
 
     agent = make_agent("ps", env, seed=5, backups_per_step=3)
@@ -187,6 +190,8 @@ def test_a_checkpoint_from_before_the_newer_planner_options_still_learns(env: gy
     (new, env_new), (old, env_old) = pickle.loads(blob), pickle.loads(blob)
     for name in ("fallback", "inserts_per_step", "_insert_room"):
         del old.planner.__dict__[name]  # as an older checkpoint has it
+    del old.memory.__dict__["batch_update"]
+    assert old.memory.batch_update == "sum"  # what it did then (rounds of 1 here: no matter)
     new.learn(env_new, 2)
     old.learn(env_old, 2)
     assert [r["return"] for r in old.history_] == [r["return"] for r in new.history_]

@@ -219,6 +219,71 @@ def test_update_batch_simultaneous_semantics():
     assert rb.new_indices[0] == 0 and rb.delta_q[-1] == pytest.approx(1.0)
 
 
+@pytest.mark.parametrize("smoother", ["kr", "lwr"])
+def test_rows_sharing_a_neighbour_move_it_by_their_mean_change_not_past_the_target(smoother):
+    """Twenty rows at one ψ, target −1, α = 0.3, the instance there at 0: added up, their
+    changes move it to −6 (six times past the target); averaged, it moves to −0.3, as one
+    row would, and a loop of single updates moves it to −(1 − 0.7²⁰) — the same side."""
+    def memory(mode: str) -> InstanceQ:
+        mem = InstanceQ(OBS_LO, OBS_HI, ACT_LO, ACT_HI, smoother=smoother, k=1, alpha=0.3,
+                        batch_update=mode)
+        mem.add_instances([[0.5, 0.5, 0.5, 0.5]], [0.0])
+        return mem
+
+    obs, act = np.tile([0.5, 0.5, 0.5], (20, 1)), np.tile([0.5], (20, 1))  # the instance's ψ
+    tg = -np.ones(20)
+    summed, averaged, looped = memory("sum"), memory("mean"), memory("mean")
+    summed.update_batch(obs, act, tg, insert="never")
+    res = averaged.update_batch(obs, act, tg, insert="never")
+    for i in range(20):
+        looped.update(obs[i], act[i], tg[i], insert="never")
+    assert summed.values_[0] == pytest.approx(-6.0)
+    assert averaged.values_[0] == pytest.approx(-0.3)
+    assert res.delta_q.tolist() == pytest.approx([-0.3])  # the reported change is the applied one
+    assert looped.values_[0] == pytest.approx(-(1 - 0.7**20))
+    with pytest.raises(ValueError, match="batch_update"):
+        InstanceQ(OBS_LO, OBS_HI, ACT_LO, ACT_HI, batch_update="max")
+
+
+@pytest.mark.parametrize(("mode", "stays"), [("averager", True), ("mean", False),
+                                           ("sum", False)])
+def test_only_the_averager_keeps_every_value_within_the_targets_range(mode, stays):
+    """Planning-like rounds: 40 rows clustered around one ψ, targets in [−1, 0], over a
+    memory whose values lie in [−1, 0]. Repeated rounds keep every value in [−1, 0] with the
+    averager; the TD-error rules push instances out of it (an instance above its neighbours
+    rises past its target)."""
+    rng = np.random.default_rng(3)
+    mem = InstanceQ(OBS_LO, OBS_HI, ACT_LO, ACT_HI, alpha=0.5, batch_update=mode)
+    psi = np.column_stack([rng.uniform(-0.3, 0.3, 300), rng.uniform(-0.6, 0.6, 300),
+                           rng.uniform(2.0, 3.0, 300), rng.uniform(-0.3, 0.3, 300)])
+    mem.add_instances(psi, rng.uniform(-1.0, 0.0, 300))
+    for _ in range(30):
+        rows = psi[rng.integers(0, 300, 40)] + rng.normal(0.0, 0.02, (40, 4))
+        mem.update_batch(rows[:, :3], np.clip(rows[:, 3:], -1, 1), rng.uniform(-1.0, 0.0, 40),
+                         insert="never")
+    inside = bool(np.all((mem.values_ >= -1.0 - 1e-12) & (mem.values_ <= 1e-12)))
+    assert inside is stays, (mem.values_.min(), mem.values_.max())
+
+
+def test_the_averager_needs_kernel_regression():
+    with pytest.raises(ValueError, match="averager"):
+        InstanceQ(OBS_LO, OBS_HI, ACT_LO, ACT_HI, smoother="lwr", batch_update="averager")
+
+
+def test_the_batch_rule_changes_nothing_for_rows_that_share_no_neighbour():
+    mem, _ = _memory(epsilon=1e9)
+    mem.batch_update = "mean"
+    twin = pickle.loads(pickle.dumps(mem))
+    twin.batch_update = "sum"
+    obs = np.array([[-0.9, -1.8, 0.2], [0.9, 1.8, 4.8], [0.0, 0.0, 2.5]])
+    act = np.array([[-0.9], [0.9], [0.0]])
+    tg = np.array([1.0, -2.0, 0.5])
+    a = mem.update_batch(obs, act, tg, insert="never")
+    b = twin.update_batch(obs, act, tg, insert="never")
+    np.testing.assert_allclose(mem.values_, twin.values_, rtol=1e-12)
+    np.testing.assert_allclose(a.delta_q, b.delta_q, rtol=1e-12)
+
+
 def _batch_rows(seed: int, n: int = 12) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``n`` random (obs, action, target) rows inside the test memory's box."""
     rng = np.random.default_rng(seed)

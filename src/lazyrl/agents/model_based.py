@@ -39,6 +39,7 @@ from lazyrl.agents.exploration import (
     check_real,
 )
 from lazyrl.agents.instance_sarsa import LWR_RIDGE, InstanceSarsa
+from lazyrl.memory.learning import BATCH_UPDATES
 from lazyrl.model import DPN, Structure, structure_for
 from lazyrl.planning.backup import NEXT_ACTIONS
 from lazyrl.planning.candidates import Predecessors, RandomCandidates
@@ -133,6 +134,12 @@ exploration_decay, exploration_min_scale
         66–74k instances to 0.8–12.6k, but lane departures rose from 10 and 9 to 10 and 20
         (ps) and from 7 and 9 to 19 and 15 (dyna): the simulated inserts are how the model's
         values reach states the car has not visited.
+    batch_update : {"sum", "mean", "averager"}
+        How a round's simulated backups change the instances they share
+        (:class:`~lazyrl.memory.InstanceQ`'s ``batch_update``): ``"sum"`` (the paper's rule
+        on all rows at once, the default), ``"mean"`` (a shared instance moves as for one
+        row), ``"averager"`` (each instance moves toward the targets: no value can leave
+        their range).
 
     Attributes
     ----------
@@ -194,6 +201,7 @@ exploration_decay, exploration_min_scale
         fallback: bool = True,
         plan_alpha: float | None = None,
         plan_inserts_per_step: int | None = None,
+        batch_update: str = "sum",
     ) -> None:
         super().__init__(
             env, seed, smoother=smoother, gamma=gamma, kernel=kernel, tau=tau, k=k,
@@ -203,6 +211,10 @@ exploration_decay, exploration_min_scale
             exploration_scale=exploration_scale, exploration_decay=exploration_decay,
             exploration_min_scale=exploration_min_scale,
         )
+        if batch_update not in BATCH_UPDATES:
+            raise ValueError(f"batch_update must be one of {BATCH_UPDATES}, got "
+                             f"{batch_update!r}")
+        self.memory.batch_update = batch_update
         if planner not in PLANNERS:
             raise ValueError(f"planner must be one of {PLANNERS}, got {planner!r}")
         if next_action not in NEXT_ACTIONS:

@@ -40,6 +40,7 @@ the stored values diverge (max Q from −1.6 to +44 in 12 trials, true range [�
 LARGE_BUDGET: dict[str, Any] = {
     "backups_per_step": 100, "max_backups_per_step": 400, "plan_tolerance": 0.1,
     "batch_backups": 20, "plan_alpha": 0.3, "next_action": "best-of",
+    "batch_update": "averager",
 }
 """``ps-100`` and its control ``dyna-100``: 100 backups per real step, growing to 400 while a
 round still changes a stored value by 0.1 (the issue's "budget that grows while the model and
@@ -47,14 +48,20 @@ the values change fast"), rounds of 20, and the best-of next action. Measured be
 was chosen (10 seeds × 4–8 trials, CC-B, outside the runner): with the paper's cheap â, 100
 fixed backups per step gave greedy scores that reached 0.9–0.97 by trial 2 and then fell,
 for some seeds to 0.27–0.47 by trial 8 (the backups evaluate â's policy); best-of held
-0.83–0.98."""
+0.83–0.98. The averager combination of a round's backups (``batch_update``): with the
+paper's TD rule on rounds of 20, stored values rose to +17 where every true value is ≤ 0
+(ps-100, seed 3, trial 50; the model's reward was ≤ 0 everywhere) and the greedy score of
+seeds 2, 3 and 7 fell to 0.75, 0.13 and 0.53 by trial 100; with the averager those seeds
+held mean greedy returns of −2.2 to −2.5 (LQR −1.97, score ≈ 0.98) from trial 5 to 100,
+outside the runner."""
 PS_LARGE: dict[str, Any] = {**LARGE_BUDGET, "fallback": False}
 """``ps-100``: the large budget without the random fallback once the queue is empty. With
 the fallback (fig3 at c0ccbb4), ps-100's median greedy score was 0.96–0.98 from trial 2 to
 50 and 0.59 at trial 100, as the fallback's share of backups rose from 0 to 0.2–0.4 once the
 queue starved; on the six seeds that ended below 0.9, ``fallback=False`` gave final scores
-0.90–0.99 (outside the runner). ``dyna-100`` keeps :data:`LARGE_BUDGET`: random backups are
-what it is."""
+0.90–0.99 (outside the runner). In the runner (10 × 100, d54a230, before the averager) it
+raised the median score at trial 100 to 0.92 and left three seeds drifting (0.75, 0.13,
+0.53). ``dyna-100`` keeps :data:`LARGE_BUDGET`: random backups are what it is."""
 SCORE_TARGET = 0.9
 EARLY = (1, 20)
 

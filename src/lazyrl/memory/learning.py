@@ -26,6 +26,8 @@ if TYPE_CHECKING:
     from lazyrl.memory.qfunction import InstanceQ
 
 INSERT_MODES = ("novelty", "if_no_neighbour", "never", "always")
+BATCH_UPDATES = ("sum", "mean", "averager")
+"""How :func:`update_batch` combines rows that share a neighbour (``InstanceQ(batch_update=)``)."""
 
 
 @dataclass(frozen=True)
@@ -109,7 +111,10 @@ def update_batch(
     """TD updates of many (s, a) pairs with *simultaneous* semantics.
 
     All predictions and TD errors use the memory as it was before the batch; the
-    neighbours' changes ``α δ_r g_r`` of all rows are summed; then the rows that pass the
+    neighbours' changes ``α δ_r g_r`` of all rows are combined (``mem.batch_update``:
+    ``"sum"`` adds them as they are; ``"mean"`` divides an instance's summed change by
+    ``max(1, Σ_r |g_ri|)``; ``"averager"`` does the same with the changes
+    ``α g_ri (y_r − Q_i)``); then the rows that pass the
     ``insert`` rule (against the pre-batch memory) are stored. With
     ``"if_no_neighbour"`` a row is also skipped when an earlier stored row of the same
     batch lies within ``min_distance · τ``. Equal to a loop of :meth:`InstanceQ.update` when no two
@@ -140,7 +145,17 @@ def update_batch(
     valid = (ids >= 0) & (g != 0)
     uniq, inv = np.unique(ids[valid], return_inverse=True)
     dq_sum = np.bincount(inv, weights=dq[valid], minlength=uniq.size).astype(np.float64)
-    np.add.at(mem._q, ids[valid], dq[valid])
+    if mem.batch_update == "sum":
+        np.add.at(mem._q, ids[valid], dq[valid])
+    else:
+        if mem.batch_update == "averager":  # each instance moves toward the rows' targets
+            dq = (step * g) * (tg[:, None] - mem._q[ids])
+            dq_sum = np.bincount(inv, weights=dq[valid], minlength=uniq.size)
+        # an instance reached by rows whose weights on it sum past 1 moves by the
+        # weight-averaged change instead of the sum (which overshoots every target)
+        reach = np.bincount(inv, weights=np.abs(g[valid]), minlength=uniq.size)
+        dq_sum = dq_sum / np.maximum(reach, 1.0)
+        mem._q[uniq] += dq_sum
     wants = wants_insert(mem, insert, td, np.min(d2, axis=1, initial=np.inf))
     rows = np.flatnonzero(wants)
     if insert == "if_no_neighbour" and rows.size > 1:

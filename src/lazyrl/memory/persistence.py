@@ -28,7 +28,7 @@ def config(mem: InstanceQ) -> dict[str, Any]:
         "min_distance": mem.min_distance, "q0": mem.q0, "ridge": mem.ridge,
         "max_instances": mem.max_instances, "n_grid": mem.n_grid,
         "grad_steps": mem.grad_steps, "prior_weight": mem.prior_weight,
-        "n_extra": mem.n_extra,
+        "n_extra": mem.n_extra, "batch_update": mem.batch_update,
     }
 
 

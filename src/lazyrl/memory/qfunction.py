@@ -32,7 +32,7 @@ from lazyrl.memory import acting, learning, persistence
 from lazyrl.memory.candidates import StateCandidates
 from lazyrl.memory.index import IntArray, NeighbourIndex
 from lazyrl.memory.kernels import get_kernel
-from lazyrl.memory.learning import INSERT_MODES, BatchUpdateResult, UpdateResult
+from lazyrl.memory.learning import BATCH_UPDATES, INSERT_MODES, BatchUpdateResult, UpdateResult
 from lazyrl.memory.neighbours import Neighbours, coefficients, exact_smoother, neighbours_of
 from lazyrl.memory.scaling import UnitBoxScaler
 from lazyrl.memory.smoothers import SMOOTHERS, predict_linear
@@ -91,12 +91,32 @@ class InstanceQ:
         come with the search's state query at no extra query).
     rng : numpy.random.Generator or seed, optional
         Used by eviction sampling and the vector-action candidate set.
+    batch_update : {"sum", "mean", "averager"}
+        How :meth:`update_batch` (the planners' simulated backups; real steps use
+        :meth:`update`) changes the instances its rows share.
+
+        * ``"sum"`` (default): every row's ``α δ_r g_ri`` is added, ``δ_r`` the row's TD
+          error (the paper's rule, applied to all rows at once). When the rows' weights on
+          one instance add up past 1 (a planning round backs up nearby ψ together) the
+          instance moves past every row's target: 20 rows at one ψ with α = 0.3 move it 6×
+          the distance to the target.
+        * ``"mean"``: the instance's summed change is divided by ``max(1, Σ_r |g_ri|)``, so
+          it moves by α times the weight-averaged TD error, as one row alone would. Rows
+          that share nothing are updated exactly as with ``"sum"``.
+        * ``"averager"`` (KR only): as ``"mean"`` with the changes ``α g_ri (y_r − Q_i)``:
+          each instance moves toward the rows' targets ``y_r`` instead of by the error of
+          the smoothed prediction, so a new value is a convex combination of the old one
+          and the targets, and no stored value can leave the targets' range (kernel
+          regression as an averager, Gordon 1995). The paper's rule lets an instance whose
+          value lies above its neighbours' rise past the target.
 
     Notes
     -----
     Paper §2; DESIGN.md "The linear-smoother view" and "The instance memory"; DOMAINS.md §6.1
     and §8.9 (the defaults).
     """
+
+    batch_update = "sum"  # what a memory pickled before the option existed did
 
     def __init__(
         self, obs_low: ArrayLike, obs_high: ArrayLike, act_low: ArrayLike, act_high: ArrayLike,
@@ -105,7 +125,7 @@ class InstanceQ:
         min_distance: float = 0.5, q0: float = 0.0, ridge: float = 1e-3,
         max_instances: int | None = None, n_grid: int = 21,
         grad_steps: int = DEFAULT_GRAD_STEPS, prior_weight: float = 0.0, n_extra: int = 5,
-        rng: np.random.Generator | int | None = None,
+        rng: np.random.Generator | int | None = None, batch_update: str = "sum",
     ) -> None:
         self._obs_scaler = UnitBoxScaler(obs_low, obs_high)
         self._act_scaler = UnitBoxScaler(act_low, act_high)
@@ -138,6 +158,13 @@ class InstanceQ:
                              f"{n_grid!r}, {grad_steps!r}, {n_extra!r}")
         self.n_grid, self.grad_steps, self.n_extra = int(n_grid), int(grad_steps), int(n_extra)
         self.prior_weight = _check_pos(prior_weight, "prior_weight", allow_zero=True)
+        if batch_update not in BATCH_UPDATES:
+            raise ValueError(f"batch_update must be one of {BATCH_UPDATES}, got "
+                             f"{batch_update!r}")
+        if batch_update == "averager" and smoother != "kr":
+            raise ValueError("batch_update='averager' needs smoother='kr' (LWR's weights "
+                             "can be negative, so it averages nothing)")
+        self.batch_update = batch_update
         self.rng = np.random.default_rng(rng)
         self._r2 = (self.radius * self.tau) ** 2
         self._min_d2 = (self.min_distance * self.tau) ** 2
