@@ -150,7 +150,7 @@ def update_batch(
     else:
         if mem.batch_update == "averager":  # each instance moves toward the rows' targets
             dq = (step * g) * (tg[:, None] - mem._q[ids])
-            dq_sum = np.bincount(inv, weights=dq[valid], minlength=uniq.size)
+            dq_sum = np.bincount(inv, weights=dq[valid], minlength=uniq.size).astype(np.float64)
         # an instance reached by rows whose weights on it sum past 1 moves by the
         # weight-averaged change instead of the sum (which overshoots every target)
         reach = np.bincount(inv, weights=np.abs(g[valid]), minlength=uniq.size)
