@@ -64,6 +64,8 @@ def _parser() -> _Parser:
     resume.add_argument("run_dir")
     resume.add_argument("--jobs", type=_positive, help="parallel worker processes")
     resume.add_argument("--quiet", action="store_true", help="no progress bar")
+    resume.add_argument("--partial", action="store_true",
+                        help="run nothing: write the run files from the cells finished so far")
 
     plot = sub.add_parser("plot", help="redraw a run folder's plots and analysis from its files")
     plot.add_argument("run_dir")
@@ -123,7 +125,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_resume(args: argparse.Namespace) -> int:
     from lazyrl.experiments.runner import resume_run
 
-    path = resume_run(args.run_dir, jobs=args.jobs, progress=False if args.quiet else None)
+    path = resume_run(args.run_dir, jobs=args.jobs, progress=False if args.quiet else None,
+                      partial=args.partial)
     print(f"results in {path}")
     return 0
 

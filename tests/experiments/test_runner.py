@@ -264,6 +264,30 @@ def test_an_interrupted_run_resumes_to_the_same_files(tmp_path):
     assert _without_wall(run / "trials.csv") == _without_wall(whole / "trials.csv")
 
 
+def test_a_partial_resume_writes_the_finished_cells_and_runs_nothing(tmp_path):
+    from lazyrl.cli import main
+    from lazyrl.experiments import resume_run
+
+    cfg = _drift(analysis=None)
+    whole = run_experiment(cfg, out=tmp_path / "whole", jobs=1)
+    run = run_experiment(cfg, out=tmp_path / "cut", jobs=1)
+    for name in ("trials.csv", "summary.json"):
+        (run / name).unlink()
+    (run / "cells" / "Drift-v0__random__1.json").unlink()
+    cells_before = sorted(p.name for p in (run / "cells").iterdir())
+    assert main(["resume", str(run), "--partial"]) == 0
+    assert sorted(p.name for p in (run / "cells").iterdir()) == cells_before  # ran nothing
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["missing"] == ["Drift-v0__random__1"]
+    assert summary["envs"]["Drift-v0"]["agents"]["random"]["seeds"] == [0]
+    rows = (run / "trials.csv").read_text().splitlines()
+    whole_rows = (whole / "trials.csv").read_text().splitlines()
+    assert len(rows) == len(whole_rows) - cfg.trials  # one seed's trials short
+    resume_run(run, jobs=1)  # and it still finishes
+    assert "missing" not in json.loads((run / "summary.json").read_text())
+    assert _without_wall(run / "trials.csv") == _without_wall(whole / "trials.csv")
+
+
 def test_failed_cells_are_not_kept_and_resume_refuses_a_folder_without_a_run(tmp_path):
     from lazyrl.cli import main
     from lazyrl.experiments import resume_run

@@ -541,6 +541,7 @@ def resume_run(
     *,
     progress: bool | None = None,
     strict: bool = True,
+    partial: bool = False,
 ) -> Path:
     """Finish an interrupted or partly failed run in its own folder.
 
@@ -548,6 +549,10 @@ def resume_run(
     (``cells/<task>.json``, written as each task finishes) is present is kept, the others
     run, and the run files are rewritten from all of them. Each task seeds itself, so the
     result equals an uninterrupted run's (``trials.csv`` identical apart from ``wall_s``).
+
+    With ``partial``, nothing runs: the run files are written from the finished cells
+    alone, ``summary.json`` lists the tasks still missing under ``"missing"``, and the run
+    stays resumable (a run that takes several sessions can be read between them).
 
     Raises
     ------
@@ -576,6 +581,11 @@ def resume_run(
     todo = [t for t in tasks if t.name not in have]
     show = sys.stderr.isatty() if progress is None else progress
     t0 = time.perf_counter()
+    if partial:
+        missing = [t.name for t in todo]
+        done = [t for t in tasks if t.name in have]
+        _write_results(cfg, path, done, kept, time.perf_counter() - t0, missing=missing)
+        return path
     run = meta.setdefault("run", {})
     run.setdefault("resumed", []).append({
         "at": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
@@ -593,6 +603,7 @@ def _write_results(
     tasks: Sequence[_Task],
     results: list[_Result],
     wall_s: float,
+    missing: Sequence[str] = (),
 ) -> list[dict[str, Any]]:
     # completion order varies with jobs; rows follow the (fixed) task order
     order = {t.name: i for i, t in enumerate(tasks)}
@@ -631,6 +642,8 @@ def _write_results(
             cell_wall[key] = cell_wall.get(key, 0.0) + r.wall_s
     summary = res.run_summary(cfg, rows, line_rows, baselines, events, cell_wall, wall_s)
     summary["errors"] = failures
+    if missing:
+        summary["missing"] = list(missing)
     res.write_json(run_dir / res.SUMMARY_FILE, summary)
     if failures:
         traces = "\n".join(f"== {r.task.name}\n{r.trace}" for r in results if r.error)
