@@ -95,7 +95,8 @@ def run(quick: bool = False) -> dict[str, Any]:
         ("ps, 10 backups", "ps", batched),
         ("ps, 10 backups, 1 per round", "ps", {**batched, "batch_backups": 1}),
         ("ps, 10 backups, best-of", "ps", {**batched, "next_action": "best-of"}),
-        ("ps-100 (fig3: 100 growing to 400, best-of, no fallback)", "ps", dict(PS_LARGE)),
+        ("ps-100 (fig3: 100 growing to 400, best-of, averager, no fallback)", "ps",
+         dict(PS_LARGE)),
         ("dyna-100 (same budget)", "dyna", dict(LARGE_BUDGET)),
     ]
     rows = [_measure(label, name, params, trials, n) for label, name, params in configs]
