@@ -103,7 +103,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     ps = next(r for r in rows if r["agent"] == "ps, 10 backups")
     step_ok = ps["ms_per_real_step"] <= TARGET_STEP_MS
     share_ok = (ps["priority_share"] or 0.0) <= TARGET_PRIORITY_SHARE
-    kr = rows[0]
+    kr = next(r for r in rows if r["agent"] == "kr-q (no planning)")
     floor = kr["ms_per_real_step"] + ps["model_ms_per_step"]
     notes = [
         f"CC-B, memory pre-filled with {n} instances, model fitted on 200 transitions; "
