@@ -48,6 +48,7 @@ __all__ = [
     "normalized_score",
     "paper_experiments",
     "plot_run",
+    "reanalyze",
     "register_experiment",
     "reproduce",
     "resume_run",
@@ -58,6 +59,7 @@ __all__ = [
 _LAZY = {
     "run_experiment": "lazyrl.experiments.runner",
     "resume_run": "lazyrl.experiments.runner",
+    "reanalyze": "lazyrl.experiments.runner",
     "RunFailedError": "lazyrl.experiments.runner",
     "plot_run": "lazyrl.experiments.plots",
     "reproduce": "lazyrl.experiments.report",
