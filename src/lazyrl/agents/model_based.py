@@ -139,7 +139,7 @@ exploration_decay, exploration_min_scale
         (:class:`~lazyrl.memory.InstanceQ`'s ``batch_update``): ``"sum"`` (the paper's rule
         on all rows at once, the default), ``"mean"`` (a shared instance moves as for one
         row), ``"averager"`` (each instance moves toward the targets: no value can leave
-        their range).
+        their range; it stabilises heavy planning but ruins lookahead, see there).
 
     Attributes
     ----------

@@ -108,7 +108,14 @@ class InstanceQ:
           the smoothed prediction, so a new value is a convex combination of the old one
           and the targets, and no stored value can leave the targets' range (kernel
           regression as an averager, Gordon 1995). The paper's rule lets an instance whose
-          value lies above its neighbours' rise past the target.
+          value lies above its neighbours' rise past the target. The price: every
+          neighbour, whatever its action, is pulled toward the row's target even when the
+          prediction is already right, so where backups concentrate on few actions the
+          values over nearby actions flatten. Measured on CC-B at 10 backups per step
+          (8 seeds, limit 25 trials): lookahead, which backs up its own trajectory's
+          actions, reached a score of 0.9 on 0 seeds against 6 with ``"sum"``; ps and
+          dyna, whose candidates spread over the actions, were unchanged within the noise
+          (median 11 vs 13 and 6.5 vs 7.5 trials).
 
     Notes
     -----
