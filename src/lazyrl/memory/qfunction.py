@@ -110,8 +110,9 @@ class InstanceQ:
           regression as an averager, Gordon 1995). The paper's rule lets an instance whose
           value lies above its neighbours' rise past the target. The price: every
           neighbour, whatever its action, is pulled toward the row's target even when the
-          prediction is already right, so where backups concentrate on few actions the
-          values over nearby actions flatten. Measured on CC-B at 10 backups per step
+          prediction is already right, which should flatten the values over nearby actions
+          where backups concentrate on few actions (not checked directly). Measured on
+          CC-B at 10 backups per step
           (8 seeds, limit 25 trials): lookahead, which backs up its own trajectory's
           actions, reached a score of 0.9 on 0 seeds against 6 with ``"sum"``; ps and
           dyna, whose candidates spread over the actions, were unchanged within the noise
