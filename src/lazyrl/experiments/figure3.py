@@ -51,9 +51,8 @@ for some seeds to 0.27–0.47 by trial 8 (the backups evaluate â's policy); bes
 0.83–0.98. The averager combination of a round's backups (``batch_update``): with the
 paper's TD rule on rounds of 20, stored values rose to +17 where every true value is ≤ 0
 (ps-100, seed 3, trial 50; the model's reward was ≤ 0 everywhere) and the greedy score of
-seeds 2, 3 and 7 fell to 0.75, 0.13 and 0.53 by trial 100; with the averager those seeds
-held mean greedy returns of −2.2 to −2.5 (LQR −1.97, score ≈ 0.98) from trial 5 to 100,
-outside the runner."""
+seeds 2, 3 and 7 fell to 0.75, 0.13 and 0.53 by trial 100; with the averager (10 × 100,
+fe019d6) every seed of both ps-100 and dyna-100 ended at 0.98–0.99."""
 PS_LARGE: dict[str, Any] = {**LARGE_BUDGET, "fallback": False}
 """``ps-100``: the large budget without the random fallback once the queue is empty. With
 the fallback (fig3 at c0ccbb4), ps-100's median greedy score was 0.96–0.98 from trial 2 to
