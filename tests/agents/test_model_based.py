@@ -135,6 +135,8 @@ def test_bad_parameters_raise(env: gym.Env) -> None:
     with pytest.raises(ValueError, match="batch_update"):
         ModelBasedAgent(env, batch_update="median")
     assert ModelBasedAgent(env, batch_update="sum").memory.batch_update == "sum"
+    with pytest.raises(ValueError, match="averager"):  # the memory's rule, checked here too
+        ModelBasedAgent(env, smoother="lwr", batch_update="averager")
 
 
 @pytest.mark.parametrize("name", ["ps", "dyna"])

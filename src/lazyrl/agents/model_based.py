@@ -39,7 +39,7 @@ from lazyrl.agents.exploration import (
     check_real,
 )
 from lazyrl.agents.instance_sarsa import LWR_RIDGE, InstanceSarsa
-from lazyrl.memory.learning import BATCH_UPDATES
+from lazyrl.memory.learning import check_batch_update
 from lazyrl.model import DPN, Structure, structure_for
 from lazyrl.planning.backup import NEXT_ACTIONS
 from lazyrl.planning.candidates import Predecessors, RandomCandidates
@@ -211,10 +211,7 @@ exploration_decay, exploration_min_scale
             exploration_scale=exploration_scale, exploration_decay=exploration_decay,
             exploration_min_scale=exploration_min_scale,
         )
-        if batch_update not in BATCH_UPDATES:
-            raise ValueError(f"batch_update must be one of {BATCH_UPDATES}, got "
-                             f"{batch_update!r}")
-        self.memory.batch_update = batch_update
+        self.memory.batch_update = check_batch_update(batch_update, self.memory.smoother)
         if planner not in PLANNERS:
             raise ValueError(f"planner must be one of {PLANNERS}, got {planner!r}")
         if next_action not in NEXT_ACTIONS:

@@ -30,6 +30,16 @@ BATCH_UPDATES = ("sum", "mean", "averager")
 """How :func:`update_batch` combines rows that share a neighbour (``InstanceQ(batch_update=)``)."""
 
 
+def check_batch_update(mode: str, smoother: str) -> str:
+    """``mode`` if it is one of :data:`BATCH_UPDATES` and fits ``smoother``, else ValueError."""
+    if mode not in BATCH_UPDATES:
+        raise ValueError(f"batch_update must be one of {BATCH_UPDATES}, got {mode!r}")
+    if mode == "averager" and smoother != "kr":
+        raise ValueError("batch_update='averager' needs smoother='kr' (LWR's weights "
+                         "can be negative, so it averages nothing)")
+    return mode
+
+
 @dataclass(frozen=True)
 class UpdateResult:
     """What one TD update changed (DESIGN.md "The instance memory").
@@ -141,16 +151,16 @@ def update_batch(
     step = mem.alpha if alpha is None else float(alpha)
     preds = predict_linear(g, mem._q[ids], mem.q0)
     td = tg - preds
-    dq = (step * td)[:, None] * g
+    if mem.batch_update == "averager":  # each instance moves toward the rows' targets
+        dq = (step * g) * (tg[:, None] - mem._q[ids])
+    else:
+        dq = (step * td)[:, None] * g
     valid = (ids >= 0) & (g != 0)
     uniq, inv = np.unique(ids[valid], return_inverse=True)
     dq_sum = np.bincount(inv, weights=dq[valid], minlength=uniq.size).astype(np.float64)
     if mem.batch_update == "sum":
         np.add.at(mem._q, ids[valid], dq[valid])
     else:
-        if mem.batch_update == "averager":  # each instance moves toward the rows' targets
-            dq = (step * g) * (tg[:, None] - mem._q[ids])
-            dq_sum = np.bincount(inv, weights=dq[valid], minlength=uniq.size).astype(np.float64)
         # an instance reached by rows whose weights on it sum past 1 moves by the
         # weight-averaged change instead of the sum (which overshoots every target)
         reach = np.bincount(inv, weights=np.abs(g[valid]), minlength=uniq.size)

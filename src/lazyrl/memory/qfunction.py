@@ -32,7 +32,7 @@ from lazyrl.memory import acting, learning, persistence
 from lazyrl.memory.candidates import StateCandidates
 from lazyrl.memory.index import IntArray, NeighbourIndex
 from lazyrl.memory.kernels import get_kernel
-from lazyrl.memory.learning import BATCH_UPDATES, INSERT_MODES, BatchUpdateResult, UpdateResult
+from lazyrl.memory.learning import INSERT_MODES, BatchUpdateResult, UpdateResult
 from lazyrl.memory.neighbours import Neighbours, coefficients, exact_smoother, neighbours_of
 from lazyrl.memory.scaling import UnitBoxScaler
 from lazyrl.memory.smoothers import SMOOTHERS, predict_linear
@@ -166,13 +166,7 @@ class InstanceQ:
                              f"{n_grid!r}, {grad_steps!r}, {n_extra!r}")
         self.n_grid, self.grad_steps, self.n_extra = int(n_grid), int(grad_steps), int(n_extra)
         self.prior_weight = _check_pos(prior_weight, "prior_weight", allow_zero=True)
-        if batch_update not in BATCH_UPDATES:
-            raise ValueError(f"batch_update must be one of {BATCH_UPDATES}, got "
-                             f"{batch_update!r}")
-        if batch_update == "averager" and smoother != "kr":
-            raise ValueError("batch_update='averager' needs smoother='kr' (LWR's weights "
-                             "can be negative, so it averages nothing)")
-        self.batch_update = batch_update
+        self.batch_update = learning.check_batch_update(batch_update, smoother)
         self.rng = np.random.default_rng(rng)
         self._r2 = (self.radius * self.tau) ** 2
         self._min_d2 = (self.min_distance * self.tau) ** 2
