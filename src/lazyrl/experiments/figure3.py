@@ -297,7 +297,7 @@ def median_scores(rows: list[dict[str, Any]], env: str, agent: str,
 def _score_table(run: Any, env: str, trials: int) -> str:
     """Median greedy score after selected trials: where an agent gets to, and whether it
     stays there (heavy planning drifted late in earlier runs)."""
-    points = tuple(t for t in (1, 2, 5, 10, 20, 50, 75, trials) if t <= trials)
+    points = tuple(dict.fromkeys(t for t in (1, 2, 5, 10, 20, 50, 75, trials) if t <= trials))
     table = []
     for agent in run.summary["envs"][env]["agents"]:
         med = median_scores(run.rows, env, agent, points)
