@@ -67,8 +67,10 @@ def test_domains_analysis_from_the_files(tmp_path):
     cfg = cfg.resolve(trials=2)
     run_dir = run_experiment(cfg, out=tmp_path / "run", jobs=1, progress=False)
     analysis = analyze_domains(run_dir)
-    assert "| LaneFollowing-v0 | ps | 2 | 4 | 1 |" in analysis.markdown  # random always departs
-    assert analysis.claims[0]["measured"] == "1 vs 1" and analysis.claims[0]["holds"] is False
+    assert "| LaneFollowing-v0 | ps | 2 | 4 | 1 [1, 1] |" in analysis.markdown  # always departs
+    claim = analysis.claims[0]
+    assert claim["measured"].startswith("1 vs 1; ") and "too few to test" in claim["measured"]
+    assert claim["holds"] is None  # 2 seeds each: reported, not decided
 
     # reanalyze (``lazyrl plot``) rewrites the analysis from the files alone
     import json
@@ -86,3 +88,41 @@ def test_domains_analysis_from_the_files(tmp_path):
     assert md_file.read_text(encoding="utf-8") == written
     assert json.loads(summary_file.read_text(encoding="utf-8"))["claims"] == claims
     assert (run_dir / "trials.csv").read_bytes() == data_before
+
+
+def _crash_rows(rates: dict[str, list[float]], trials: int = 20) -> list[dict]:
+    """trials.csv-like rows whose per-seed failure rates are exactly ``rates``."""
+    rows = []
+    for agent, per_seed in rates.items():
+        for seed, rate in enumerate(per_seed):
+            fails = round(rate * trials)
+            rows += [
+                {"env": "E", "agent": agent, "seed": seed, "trial": t + 1,
+                 "failure": int(t < fails)}
+                for t in range(trials)
+            ]
+    return rows
+
+
+def test_crash_claim_tests_the_seeds_not_the_pooled_rate():
+    from lazyrl.experiments.figure3 import crash_claim, failure_rates
+
+    rows = _crash_rows({"ps": [0.1, 0.2, 0.15, 0.05, 0.1], "kr-q": [0.9, 0.95, 0.85, 1, 0.9]})
+    assert failure_rates(rows, "E", "ps") == [0.1, 0.2, 0.15, 0.05, 0.1]
+    clear = crash_claim(rows, "E")
+    assert clear["holds"] is True and "5 vs 5 seeds" in clear["measured"]
+    assert clear["measured"].startswith("0.12 vs 0.92")
+
+    # a lower pooled rate that the seeds do not support (one lucky seed) does not hold
+    rows = _crash_rows({"ps": [1, 1, 1, 0.5], "kr-q": [1, 0.95, 1, 1]})
+    noisy = crash_claim(rows, "E")
+    assert noisy["measured"].startswith("0.875 vs 0.9875") and noisy["holds"] is False
+
+    # ps failing more never holds, however clear
+    rows = _crash_rows({"ps": [0.9, 0.8, 0.95], "kr-q": [0.1, 0.2, 0.1]})
+    assert crash_claim(rows, "E")["holds"] is False
+    # identical seeds: no difference, p = 1
+    rows = _crash_rows({"ps": [1, 1, 1], "kr-q": [1, 1, 1]})
+    same = crash_claim(rows, "E")
+    assert same["holds"] is False and "p = 1" in same["measured"]
+    assert crash_claim(_crash_rows({"ps": [0.1]}), "E") is None  # kr-q missing

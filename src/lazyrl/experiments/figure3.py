@@ -351,40 +351,88 @@ def _planning_stats(run: Any, env: str) -> str:
     return "#### Planning statistics (mean per trial)\n\n" + markdown_table(rows)
 
 
+CRASH_ALPHA = 0.05
+"""Level of the one-sided test behind "PS crashes less" (per-seed failure rates)."""
+CRASH_MIN_SEEDS = 3
+"""Fewer seeds than this per agent: the crash claim is reported but not decided."""
+
+
+def failure_rates(rows: list[dict[str, Any]], env: str, agent: str) -> list[float]:
+    """Per seed (in seed order), the failures per trial during learning."""
+    count: dict[int, list[int]] = {}
+    for r in rows:
+        if r["env"] == env and r["agent"] == agent:
+            c = count.setdefault(int(r["seed"]), [0, 0])
+            c[0] += int(r.get("failure") or 0)
+            c[1] += 1
+    return [count[s][0] / count[s][1] for s in sorted(count)]
+
+
+def crash_claim(rows: list[dict[str, Any]], env: str, better: str = "ps",
+                worse: str = "kr-q") -> dict[str, Any] | None:
+    """The paper's §1 claim for one domain: ``better`` fails less per trial than ``worse``.
+
+    The seeds are the units: each seed's failures per trial is one observation, and the
+    claim holds when ``better``'s mean rate is lower and a one-sided Mann–Whitney U test
+    over the seeds gives p < :data:`CRASH_ALPHA`. With fewer than :data:`CRASH_MIN_SEEDS`
+    seeds for either agent, ``holds`` is ``None`` (too few to decide). ``None`` when either
+    agent has no rows.
+    """
+    from scipy.stats import mannwhitneyu
+
+    a, b = failure_rates(rows, env, better), failure_rates(rows, env, worse)
+    if not a or not b:
+        return None
+    ma, mb = float(np.mean(a)), float(np.mean(b))
+    measured = f"{fmt(ma)} vs {fmt(mb)}; per seed {_ci(mean_ci(a))} vs {_ci(mean_ci(b))}"
+    measured += f" ({len(a)} vs {len(b)} seeds"
+    holds: bool | None = None
+    if min(len(a), len(b)) >= CRASH_MIN_SEEDS:
+        if np.ptp(a + b) == 0.0:  # every seed of both agents the same: no difference
+            p = 1.0
+        else:
+            p = float(mannwhitneyu(a, b, alternative="less").pvalue)
+        measured += f"; one-sided Mann–Whitney p = {p:.2g}"
+        holds = bool(ma < mb and p < CRASH_ALPHA)
+    else:
+        measured += f"; too few to test, {CRASH_MIN_SEEDS} needed"
+    return {
+        "claim": f"PS crashes less than model-free kr-q while learning {env}",
+        "source": "paper §1 (the car that must not crash to learn)",
+        "expected": f"failures per trial: {better} < {worse} (p < {CRASH_ALPHA} over seeds)",
+        "measured": measured + ")",
+        "holds": holds,
+    }
+
+
 def analyze_domains(run_dir: Path) -> Analysis:
-    """Per domain and agent: failures during learning (total and per trial), the final
-    greedy return against the reference controller's, and the final normalized score."""
+    """Per domain and agent: failures during learning (total, per trial, and the per-seed
+    95 % interval), the final greedy return against the reference controller's, and the
+    final normalized score; per domain, the crash claim (:func:`crash_claim`)."""
     run = load_run(run_dir)
     table, claims = [], []
     for env, block in run.summary["envs"].items():
         ref = (block.get("eval") or {}).get("r_ref")
-        rate: dict[str, float] = {}
         for agent, s in block["agents"].items():
-            n_trials = sum((s.get("trials") or {}).values()) or None  # over all seeds
-            if n_trials:
-                rate[agent] = s["failures"] / n_trials
+            rates = failure_rates(run.rows, env, agent)
             table.append(
                 {
                     "env": env,
                     "agent": agent,
                     "seeds": len(s.get("seeds") or ()),
                     "failures during learning": s["failures"],
-                    "failures per trial": fmt(s["failures"] / n_trials) if n_trials else "–",
+                    # equal trials per seed, so the mean over seeds is the pooled rate
+                    "failures per trial [95 % CI over seeds]": (
+                        _ci(mean_ci(rates)) if rates else "–"
+                    ),
                     "final greedy return": fmt((s.get("eval_return_final") or {}).get("mean")),
                     "reference return": fmt(ref),
                     "final score": fmt((s.get("eval_score_final") or {}).get("mean")),
                     "ms per real step": _ms_per_step(run, agent, env),
                 }
             )
-        if "ps" in rate and "kr-q" in rate:  # per trial: the agents may have other seeds
-            claims.append(
-                {
-                    "claim": f"PS crashes less than model-free kr-q while learning {env}",
-                    "source": "paper §1 (the car that must not crash to learn)",
-                    "expected": "failures per trial: ps < kr-q",
-                    "measured": f"{fmt(rate['ps'])} vs {fmt(rate['kr-q'])}",
-                    "holds": bool(rate["ps"] < rate["kr-q"]),
-                }
-            )
+        claim = crash_claim(run.rows, env)
+        if claim is not None:
+            claims.append(claim)
     md = "#### Failures and final greedy returns per domain\n\n" + markdown_table(table)
     return Analysis(claims, md)
