@@ -302,3 +302,42 @@ def test_failed_cells_are_not_kept_and_resume_refuses_a_folder_without_a_run(tmp
     with pytest.raises(ValueError, match="no run to resume"):
         resume_run(tmp_path / "nothing")
     assert main(["resume", str(tmp_path / "nothing")]) == 2
+
+
+def test_cells_record_their_platform_and_a_resume_elsewhere_says_so(tmp_path):
+    """A cell is bit-for-bit repeatable only on one platform: each cell file records where
+    it ran, the summary groups the cells by platform, and a resume that keeps cells from
+    another platform (or from before platforms were recorded) warns."""
+    from lazyrl.experiments import resume_run
+    from lazyrl.experiments.provenance import platform_info
+
+    here = platform_info()
+    assert {"python", "numpy", "scipy", "gymnasium", "cpu", "blas"} <= set(here)
+    run = run_experiment(_drift(analysis=None), out=tmp_path / "run", jobs=1)
+    cell = run / "cells" / "Drift-v0__steady__0.json"
+    assert json.loads(cell.read_text())["platform"] == here
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["platforms"] == [
+        {"platform": here, "cells": 7, "examples": summary["platforms"][0]["examples"]}
+    ]
+    assert json.loads((run / "config.json").read_text())["run"]["platform"] == here
+
+    data = json.loads(cell.read_text())
+    data["platform"] = {**here, "cpu": "another CPU"}
+    cell.write_text(json.dumps(data))
+    old = run / "cells" / "Drift-v0__steady__1.json"
+    data = json.loads(old.read_text())
+    del data["platform"]  # a cell file from before platforms were recorded
+    old.write_text(json.dumps(data))
+    (run / "cells" / "Drift-v0__random__1.json").unlink()
+    with pytest.warns(RuntimeWarning, match="2 of the 6 kept cells ran on another platform"):
+        resume_run(run, jobs=1)
+    groups = json.loads((run / "summary.json").read_text())["platforms"]
+    assert sorted(g["cells"] for g in groups) == [1, 1, 5]
+    assert {(g["platform"] or {}).get("cpu") for g in groups} == {here["cpu"], "another CPU",
+                                                                 None}
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        resume_run(run, jobs=1)  # nothing left to run: no warning needed, none given

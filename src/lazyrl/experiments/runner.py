@@ -29,6 +29,7 @@ from lazyrl.agents.registry import AgentSpec, _check_params, agent_spec, make_ag
 from lazyrl.experiments import results as res
 from lazyrl.experiments.config import EnvConfig, EvalConfig, ExperimentConfig
 from lazyrl.experiments.evaluation import evaluate, normalized_score, zero_action_return
+from lazyrl.experiments.provenance import platform_info, platforms_of
 from lazyrl.experiments.wrappers import StartSchedule
 
 ERRORS_FILE = "errors.txt"
@@ -84,6 +85,9 @@ class _Result:
     wall_s: float = 0.0
     error: str | None = None
     trace: str | None = None
+    platform: dict[str, str] | None = None
+    """Where it ran (:func:`~lazyrl.experiments.provenance.platform_info`); None for a cell
+    file written before platforms were recorded."""
 
 
 # -- the worker side ---------------------------------------------------------------
@@ -177,6 +181,7 @@ def _execute(task: _Task) -> _Result:
         out.error = f"{type(exc).__name__}: {exc}"
         out.trace = traceback.format_exc()
     out.wall_s = time.perf_counter() - start
+    out.platform = platform_info()
     return out
 
 
@@ -355,7 +360,7 @@ def _save_cell(run_dir: Path, r: _Result) -> None:
     (run_dir / CELLS_DIR).mkdir(exist_ok=True)
     res.write_json(_cell_path(run_dir, r.task), {
         "name": r.task.name, "records": r.records, "events": list(r.events),
-        "baseline": r.baseline, "wall_s": r.wall_s,
+        "baseline": r.baseline, "wall_s": r.wall_s, "platform": r.platform,
     })
 
 
@@ -370,8 +375,9 @@ def _load_cell(run_dir: Path, task: _Task) -> _Result | None:
         if not isinstance(data, dict) or data.get("name") != task.name:
             raise ValueError("it belongs to another task")
         records = [dict(r) for r in data["records"]]
+        plat = data.get("platform")
         out = _Result(task, records, tuple(data["events"]), dict(data["baseline"]),
-                      float(data["wall_s"]))
+                      float(data["wall_s"]), platform=dict(plat) if plat else None)
     except (ValueError, KeyError, TypeError) as exc:
         import warnings
 
@@ -514,6 +520,7 @@ def run_experiment(
             "jobs": plan.jobs,
             "lazyrl": __version__,
             "started": started.isoformat(timespec="seconds"),
+            "platform": platform_info(),
         },
     }
     res.write_json(run_dir / res.CONFIG_FILE, meta)
@@ -547,8 +554,11 @@ def resume_run(
 
     The run's ``config.json`` fixes the experiment; every task whose cell file
     (``cells/<task>.json``, written as each task finishes) is present is kept, the others
-    run, and the run files are rewritten from all of them. Each task seeds itself, so the
-    result equals an uninterrupted run's (``trials.csv`` identical apart from ``wall_s``).
+    run, and the run files are rewritten from all of them. Each task seeds itself, so on the
+    platform the kept cells ran on the result equals an uninterrupted run's (``trials.csv``
+    identical apart from ``wall_s``); elsewhere the new cells may differ in detail
+    (:mod:`lazyrl.experiments.provenance`), a ``RuntimeWarning`` says so and
+    ``summary.json`` lists each platform's cells under ``"platforms"``.
 
     With ``partial``, nothing runs: the run files are written from the finished cells
     alone, ``summary.json`` lists the tasks still missing under ``"missing"``, and the run
@@ -589,8 +599,17 @@ def resume_run(
     run = meta.setdefault("run", {})
     run.setdefault("resumed", []).append({
         "at": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
-        "kept": len(kept), "ran": len(todo), "jobs": n_jobs,
+        "kept": len(kept), "ran": len(todo), "jobs": n_jobs, "platform": platform_info(),
     })
+    other = [c.task.name for c in kept if c.platform != platform_info()]
+    if other and todo:
+        import warnings
+
+        warnings.warn(
+            f"{len(other)} of the {len(kept)} kept cells ran on another platform or an "
+            f"unrecorded one (e.g. {other[0]}); the new cells' numbers may differ in detail "
+            "from what an uninterrupted run there would give (summary.json lists the "
+            "platforms)", RuntimeWarning, stacklevel=2)
     res.write_json(cfg_file, meta)
     results = kept + (_dispatch(todo, n_jobs, show, cfg.name,
                                 on_done=lambda r: _save_cell(path, r)) if todo else [])
@@ -642,6 +661,8 @@ def _write_results(
             cell_wall[key] = cell_wall.get(key, 0.0) + r.wall_s
     summary = res.run_summary(cfg, rows, line_rows, baselines, events, cell_wall, wall_s)
     summary["errors"] = failures
+    summary["platforms"] = platforms_of((r.task.name, r.platform) for r in results
+                                        if r.error is None)
     if missing:
         summary["missing"] = list(missing)
     res.write_json(run_dir / res.SUMMARY_FILE, summary)
