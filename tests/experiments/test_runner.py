@@ -341,3 +341,11 @@ def test_cells_record_their_platform_and_a_resume_elsewhere_says_so(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         resume_run(run, jobs=1)  # nothing left to run: no warning needed, none given
+
+
+def test_platform_info_is_a_fresh_copy():
+    from lazyrl.experiments.provenance import platform_info
+
+    first = platform_info()
+    first["cpu"] = "changed by a caller"
+    assert platform_info()["cpu"] != "changed by a caller"

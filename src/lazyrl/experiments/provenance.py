@@ -44,10 +44,15 @@ def _blas() -> str:
     return str(info.get("openblas configuration") or f"{info.get('name')} {info.get('version')}")
 
 
-@functools.lru_cache(maxsize=1)
 def platform_info() -> dict[str, str]:
     """This process's platform: Python, lazyrl and :data:`LIBRARIES` versions, machine
-    architecture, CPU model and NumPy's BLAS build (a flat dict of strings, JSON-ready)."""
+    architecture, CPU model and NumPy's BLAS build (a flat dict of strings, JSON-ready; a
+    fresh copy on each call, read once per process)."""
+    return dict(_platform_once())
+
+
+@functools.lru_cache(maxsize=1)
+def _platform_once() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 
     from lazyrl import __version__
