@@ -39,7 +39,7 @@ def _blas() -> str:
 
     try:
         info = np.show_config(mode="dicts")["Build Dependencies"]["blas"]
-    except Exception:  # older NumPy has no dict mode; the version below still says a lot
+    except Exception:  # older NumPy has no dict mode; its version is recorded beside this
         return "unknown"
     return str(info.get("openblas configuration") or f"{info.get('name')} {info.get('version')}")
 

@@ -596,12 +596,13 @@ def resume_run(
         done = [t for t in tasks if t.name in have]
         _write_results(cfg, path, done, kept, time.perf_counter() - t0, missing=missing)
         return path
+    here = platform_info()
     run = meta.setdefault("run", {})
     run.setdefault("resumed", []).append({
         "at": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
-        "kept": len(kept), "ran": len(todo), "jobs": n_jobs, "platform": platform_info(),
+        "kept": len(kept), "ran": len(todo), "jobs": n_jobs, "platform": here,
     })
-    other = [c.task.name for c in kept if c.platform != platform_info()]
+    other = [c.task.name for c in kept if c.platform != here]
     if other and todo:
         import warnings
 
