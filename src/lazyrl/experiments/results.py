@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import stats
 
+from lazyrl._files import atomic_write_text
 from lazyrl.experiments.config import ExperimentConfig
 from lazyrl.types import FloatArray
 
@@ -242,20 +243,9 @@ def _clean(value: Any) -> Any:
     return value
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_json(path: Path, data: Any) -> Path:
     """Write ``data`` as indented JSON (NaN and inf become ``null``), atomically."""
-    _atomic_write(path, json.dumps(_clean(data), indent=2, allow_nan=False) + "\n")
+    atomic_write_text(path, json.dumps(_clean(data), indent=2, allow_nan=False) + "\n")
     return path
 
 
@@ -282,7 +272,7 @@ def write_trials(path: Path, columns: Sequence[str], rows: Iterable[Mapping[str,
     with tempfile.SpooledTemporaryFile(mode="w+", newline="") as buf:
         csv.writer(buf, lineterminator="\n").writerows(lines)
         buf.seek(0)
-        _atomic_write(path, buf.read())
+        atomic_write_text(path, buf.read())
     return path
 
 
