@@ -5,6 +5,10 @@ processes, one BLAS thread each so that results do not depend on ``jobs``), show
 progress bar, and writes ``config.json``, ``trials.csv``, ``summary.json`` and PNG plots.
 Cells are named ``{env}__{agent}__{seed}`` (STYLE.md 12). A cell that fails does not
 lose the others: what finished is written and the failures are reported.
+
+Workers are loky processes; each watches the run's process and ends itself within a
+second of its death (:func:`_watch_parent`), and loky's resource trackers, which exit when
+the last holder of their pipe does, follow: a killed run leaves no process behind.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import json
 import math
 import os
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
@@ -91,6 +96,64 @@ class _Result:
 
 
 # -- the worker side ---------------------------------------------------------------
+
+_WATCHED_BY: int | None = None
+"""The pid of the process whose watchdog thread runs (a forked child inherits this global
+but not the thread, so it compares the pid, not a flag)."""
+ORPHAN_EXIT_CODE = 70
+"""A worker's exit status when it ends itself because the run's process is gone."""
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
+
+
+def _watch_parent(parent_pid: int, interval: float = 0.25) -> None:
+    """Make this worker process end itself within ``interval`` of ``parent_pid``'s death.
+
+    A loky worker blocks in its task or in its queue's ``get`` (with a 300 s idle
+    timeout), and does not notice that the run's process died: after a ``SIGKILL`` of
+    ``lazyrl run --jobs N`` its workers kept computing for minutes, and the two resource
+    trackers (which exit on end-of-file of a pipe that the workers hold open) with them. A
+    daemon thread polls the parent pid — ``os.getppid()`` changes when the parent dies and
+    the worker is re-parented; a worker that is not a direct child checks that the pid is
+    alive — and ends the process with :func:`os._exit` (a worker holds no file of the run:
+    the parent writes every file). Polling is portable, unlike Linux's
+    ``prctl(PR_SET_PDEATHSIG)``, which fires when the *thread* that forked the worker ends
+    (loky also spawns from its manager thread) and so could kill a live run's workers.
+
+    Idempotent per process: called by the worker initializer and again by each task.
+
+    Parameters
+    ----------
+    parent_pid : int
+        The run's process.
+    interval : float
+        Seconds between checks.
+    """
+    global _WATCHED_BY
+    if _WATCHED_BY == os.getpid():
+        return
+    _WATCHED_BY = os.getpid()
+    direct = os.getppid() == parent_pid
+
+    def gone() -> bool:
+        return os.getppid() != parent_pid if direct else not _pid_alive(parent_pid)
+
+    def watch() -> None:
+        while not gone():
+            time.sleep(interval)
+        os._exit(ORPHAN_EXIT_CODE)
+
+    threading.Thread(target=watch, name="lazyrl-watch-parent", daemon=True).start()
+
+
 
 
 @contextlib.contextmanager
@@ -183,6 +246,29 @@ def _execute(task: _Task) -> _Result:
     out.wall_s = time.perf_counter() - start
     out.platform = platform_info()
     return out
+
+
+def _execute_in_worker(task: _Task, parent_pid: int) -> _Result:
+    """:func:`_execute` in a worker process, which first makes sure it watches the run's
+    process (joblib before 1.5 cannot pass loky a worker initializer)."""
+    _watch_parent(parent_pid)
+    return _execute(task)
+
+
+def _loky_config(parent_pid: int) -> dict[str, Any]:
+    """The ``parallel_config`` of the workers: one BLAS thread each (results do not depend
+    on ``jobs``) and, where joblib passes it on (1.5 and later), an initializer that
+    starts :func:`_watch_parent` before the worker takes its first task."""
+    import joblib
+
+    kw: dict[str, Any] = {"backend": "loky", "inner_max_num_threads": 1}
+    try:
+        version = tuple(int(x) for x in joblib.__version__.split(".")[:2])
+    except ValueError:  # a development version string: assume a recent one
+        version = (99, 0)
+    if version >= (1, 5):
+        kw.update(initializer=_watch_parent, initargs=(parent_pid,))
+    return kw
 
 
 # -- the parent side ---------------------------------------------------------------
@@ -324,9 +410,10 @@ def _dispatch(tasks: list[_Task], jobs: int, progress: bool, desc: str,
         else:
             from joblib import Parallel, delayed, parallel_config
 
-            with parallel_config(backend="loky", inner_max_num_threads=1):
+            parent = os.getpid()
+            with parallel_config(**_loky_config(parent)):
                 par = Parallel(n_jobs=min(jobs, len(tasks)), return_as="generator_unordered")
-                for r in par(delayed(_execute)(t) for t in tasks):
+                for r in par(delayed(_execute_in_worker)(t, parent) for t in tasks):
                     collect(r)
     except Exception as exc:  # a worker died (killed, out of memory): keep what finished
         finished = {r.task.name for r in done}
