@@ -51,11 +51,33 @@ def test_register_get_and_list(registry):
         get_experiment("other")
     with pytest.raises(ValueError, match="module:function"):
         register_experiment("x", "no_colon")
+    with pytest.raises(ValueError, match="analysis must be 'module:function'"):
+        register_experiment("x", _tiny(), analysis="no_colon")
+    with pytest.raises(TypeError, match="analysis must be a function"):
+        register_experiment("x", _tiny(), analysis=3)  # type: ignore[arg-type]
 
 
 def test_a_module_function_source_is_imported_when_asked(registry):
-    register_experiment("tiny", f"{__name__}:tiny_factory")
+    register_experiment("tiny", f"{__name__}:tiny_factory", analysis=f"{__name__}:tiny_analysis")
     assert get_experiment("tiny").agents[0].label == "r"
+    assert catalog.get_analysis("tiny") is tiny_analysis
+    assert catalog.analysis_name("tiny") == f"{__name__}:tiny_analysis"
+
+
+def tiny_analysis(run_dir):
+    return [], ""
+
+
+def test_an_analysis_named_in_a_file_is_reported_not_imported(registry):
+    notice = catalog.legacy_analysis_notice
+    # an older run folder of a built-in experiment names the hook registered with it
+    assert notice({"name": "references",
+                   "analysis": "lazyrl.experiments.catalog:analyze_references"}, "f") is None
+    assert notice({"name": "references"}, "f") is None
+    text = notice({"name": "references", "analysis": "site:addsitedir"}, "run/config.json")
+    assert text.startswith("run/config.json names the analysis 'site:addsitedir'")
+    assert "not imported" in text and "analyze_references" in text
+    assert "none runs" in notice({"name": "mine", "analysis": "os:system"}, "f")
 
 
 def test_references_is_the_first_paper_experiment():
@@ -72,7 +94,7 @@ def test_references_is_the_first_paper_experiment():
     on = {e.label: [a.label for a in cfg.agents_for(str(e.label))] for e in cfg.envs}
     assert on["CartPole-v0"] == ["lqr", "random"]
     assert on["Tailgating-v0"] == ["idm", "time-gap", "random"]
-    assert cfg.analysis == "lazyrl.experiments.catalog:analyze_references"
+    assert catalog.get_analysis("references") is catalog.analyze_references
     assert "2 seed(s) instead of 5" in cfg.describe_quick()
 
 

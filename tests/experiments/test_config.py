@@ -36,7 +36,6 @@ def _config(**kw) -> ExperimentConfig:
         seeds=4,
         eval_every=2,
         quick=QuickConfig(seeds=1, trials=2),
-        analysis="some.module:func",
     )
     base.update(kw)
     return ExperimentConfig(**base)
@@ -78,7 +77,6 @@ def test_defaults_and_derived_values():
         (dict(agents=(AgentConfig("a", "random"), AgentConfig("a", "random"))), r"\['a'\]"),
         (dict(agents=(AgentConfig("a", "random", envs=("nope",)),)), "nope"),
         (dict(envs=()), "EnvConfig"),
-        (dict(analysis="no_colon"), "module:function"),
     ],
 )
 def test_invalid_experiments_raise_value_error_naming_the_problem(change, message):
@@ -112,6 +110,18 @@ def test_unknown_keys_in_json_are_named():
     data["agents"][0]["param"] = {}
     with pytest.raises(ValueError, match="param"):
         ExperimentConfig.from_dict(data)
+
+
+def test_an_analysis_key_of_an_older_file_is_read_and_ignored():
+    """Older config.json files name a "module:function" hook: they still load, the name
+    is dropped (nothing a file names is imported) and is not written back."""
+    data = _config().to_dict()
+    assert "analysis" not in data
+    data["analysis"] = "site:addsitedir"
+    back = ExperimentConfig.from_dict(data)
+    assert back == _config() and "analysis" not in back.to_dict()
+    with pytest.raises(TypeError, match="analysis"):
+        ExperimentConfig(**{**_config().__dict__, "analysis": "os:system"})
 
 
 def test_bad_states_and_params():

@@ -6,6 +6,7 @@ import csv
 import json
 import shutil
 
+import lazyrl_testkit
 import pytest
 from lazyrl_testkit import DRIFT_ID, install
 
@@ -15,7 +16,9 @@ from lazyrl.experiments import (
     EvalConfig,
     ExperimentConfig,
     ReferenceConfig,
+    catalog,
     plot_run,
+    register_experiment,
     run_experiment,
 )
 from lazyrl.experiments.results import BASE_COLUMNS, read_trials
@@ -23,8 +26,9 @@ from lazyrl.experiments.runner import RunFailedError
 
 
 @pytest.fixture(autouse=True)
-def _kit():
+def _kit(monkeypatch):
     install()
+    monkeypatch.setattr(catalog, "_EXPERIMENTS", dict(catalog._EXPERIMENTS))
 
 
 def _drift(**kw) -> ExperimentConfig:
@@ -44,7 +48,6 @@ def _drift(**kw) -> ExperimentConfig:
         trials=3,
         seeds=2,
         eval_every=2,
-        analysis="lazyrl_testkit:analysis",
     )
     base.update(kw)
     return ExperimentConfig(**base)
@@ -70,6 +73,7 @@ def _without_wall(path):
 
 
 def test_run_folder_holds_every_file_and_column(tmp_path):
+    register_experiment("drift", _drift(), analysis=lazyrl_testkit.analysis)
     run = run_experiment(_drift(), out=tmp_path / "run", jobs=1)
     names = {p.name for p in run.iterdir()}
     assert {
@@ -125,14 +129,14 @@ def test_run_folder_holds_every_file_and_column(tmp_path):
 
 
 def test_same_seed_same_trials_and_jobs_do_not_matter(tmp_path):
-    cfg = _drift(analysis=None)
+    cfg = _drift()
     a = run_experiment(cfg, out=tmp_path / "a", jobs=1)
     b = run_experiment(cfg, out=tmp_path / "b", jobs=1)
     c = run_experiment(cfg, out=tmp_path / "c", jobs=2)
     assert _without_wall(a / "trials.csv") == _without_wall(b / "trials.csv")
     assert _without_wall(a / "trials.csv") == _without_wall(c / "trials.csv")
     # the control: other seeds give other returns
-    d = run_experiment(_drift(analysis=None, seed_values=(5, 6)), out=tmp_path / "d", jobs=1)
+    d = run_experiment(_drift(seed_values=(5, 6)), out=tmp_path / "d", jobs=1)
     ret = lambda p: [r["return"] for r in read_trials(p / "trials.csv")[1]]  # noqa: E731
     assert ret(a) != ret(d)
 
@@ -147,7 +151,7 @@ def test_pendulum_with_random_is_deterministic_across_jobs(tmp_path):
 
 
 def test_plots_are_drawn_from_the_files_alone(tmp_path):
-    run = run_experiment(_drift(analysis=None), out=tmp_path / "run", jobs=1)
+    run = run_experiment(_drift(), out=tmp_path / "run", jobs=1)
     copy = tmp_path / "copy"
     copy.mkdir()
     for name in ("config.json", "trials.csv", "summary.json"):
@@ -160,7 +164,6 @@ def test_plots_are_drawn_from_the_files_alone(tmp_path):
 
 def test_a_failed_cell_keeps_the_others(tmp_path):
     cfg = _drift(
-        analysis=None,
         agents=(
             AgentConfig("bad", "steady", {"fail_at_trial": 2}),
             AgentConfig("random", "random"),
@@ -180,7 +183,7 @@ def test_a_failed_cell_keeps_the_others(tmp_path):
 
 
 def test_non_strict_run_warns_and_returns(tmp_path):
-    cfg = _drift(analysis=None, agents=(AgentConfig("bad", "steady", {"fail_at_trial": 1}),))
+    cfg = _drift(agents=(AgentConfig("bad", "steady", {"fail_at_trial": 1}),))
     with pytest.warns(RuntimeWarning, match="failed"):
         run = run_experiment(cfg, out=tmp_path / "run", jobs=1, strict=False)
     assert (run / "summary.json").exists()
@@ -241,7 +244,7 @@ def test_an_interrupted_run_resumes_to_the_same_files(tmp_path):
     uninterrupted run's."""
     from lazyrl.experiments import resume_run
 
-    cfg = _drift(analysis=None)
+    cfg = _drift()
     whole = run_experiment(cfg, out=tmp_path / "whole", jobs=1)
     run = run_experiment(cfg, out=tmp_path / "cut", jobs=1)
     cells = sorted((run / "cells").glob("*.json"))
@@ -268,7 +271,7 @@ def test_a_partial_resume_writes_the_finished_cells_and_runs_nothing(tmp_path):
     from lazyrl.cli import main
     from lazyrl.experiments import resume_run
 
-    cfg = _drift(analysis=None)
+    cfg = _drift()
     whole = run_experiment(cfg, out=tmp_path / "whole", jobs=1)
     run = run_experiment(cfg, out=tmp_path / "cut", jobs=1)
     for name in ("trials.csv", "summary.json"):
@@ -292,7 +295,7 @@ def test_failed_cells_are_not_kept_and_resume_refuses_a_folder_without_a_run(tmp
     from lazyrl.cli import main
     from lazyrl.experiments import resume_run
 
-    cfg = _drift(analysis=None, agents=(AgentConfig("bad", "steady", {"fail_at_trial": 2}),))
+    cfg = _drift(agents=(AgentConfig("bad", "steady", {"fail_at_trial": 2}),))
     with pytest.raises(RunFailedError):
         run_experiment(cfg, out=tmp_path / "run", jobs=1)
     kept = {c.stem for c in (tmp_path / "run" / "cells").glob("*.json")}
@@ -313,7 +316,7 @@ def test_cells_record_their_platform_and_a_resume_elsewhere_says_so(tmp_path):
 
     here = platform_info()
     assert {"python", "numpy", "scipy", "gymnasium", "cpu", "blas"} <= set(here)
-    run = run_experiment(_drift(analysis=None), out=tmp_path / "run", jobs=1)
+    run = run_experiment(_drift(), out=tmp_path / "run", jobs=1)
     cell = run / "cells" / "Drift-v0__steady__0.json"
     assert json.loads(cell.read_text())["platform"] == here
     summary = json.loads((run / "summary.json").read_text())

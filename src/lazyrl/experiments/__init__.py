@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import Any
 
 from lazyrl.experiments.catalog import (
+    get_analysis,
     get_experiment,
     list_experiments,
     paper_experiments,
@@ -42,6 +43,7 @@ __all__ = [
     "RunFailedError",
     "StartSchedule",
     "evaluate",
+    "get_analysis",
     "get_experiment",
     "list_experiments",
     "load_run",

@@ -1,11 +1,19 @@
 """The experiment registry and the first experiment, ``references``.
 
 An experiment is registered under its name as a config, a factory or a
-``"module:function"`` string (imported only when asked for). Experiments registered with
-``paper=True`` are the ones ``lazyrl reproduce`` runs, in registration order; a later
-issue adds one with a single line at the bottom of this module::
+``"module:function"`` string (imported only when asked for), with its analysis hook
+(a function or a ``"module:function"`` string, likewise). Experiments registered with
+``paper=True`` are the ones ``lazyrl reproduce`` runs, in registration order; one is added
+with a single line at the bottom of this module::
 
-    register_experiment("figure1", "lazyrl.experiments.figure1:config", paper=True)
+    register_experiment("figure1", "lazyrl.experiments.figure1:config", paper=True,
+                        analysis="lazyrl.experiments.figure1:analyze")
+
+The registry is the only place that names code: a run folder's ``config.json`` or an
+experiment file names an experiment, and its analysis is the one registered under that
+name here (:func:`get_analysis`). A ``"module:function"`` read from a file is never
+imported, so a run folder from someone else cannot run code (a ``.pth`` file beside a
+config naming ``site:addsitedir`` would otherwise do just that).
 
 ``references`` runs every reference controller and ``random`` on all five domains
 (DOMAINS.md §8.4, §8.17): it checks the envs, the controllers and the runner end to end,
@@ -15,7 +23,7 @@ and gives the top (reference) and the bottom (random, zero action) of every scor
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,6 +41,11 @@ from lazyrl.experiments.config import (
 from lazyrl.experiments.results import Analysis, fmt, load_run, markdown_table
 
 ExperimentSource = ExperimentConfig | Callable[[], ExperimentConfig] | str
+AnalysisHook = Callable[[Path], Any]
+"""An analysis: called with a run folder, it reads the folder's files and returns an
+:class:`~lazyrl.experiments.results.Analysis`, a ``(claims, markdown)`` pair or a dict with
+those keys."""
+AnalysisSource = AnalysisHook | str
 
 
 @dataclass(frozen=True)
@@ -40,12 +53,24 @@ class _Entry:
     name: str
     source: ExperimentSource
     paper: bool
+    analysis: AnalysisSource | None = None
 
 
 _EXPERIMENTS: dict[str, _Entry] = {}
 
 
-def register_experiment(name: str, source: ExperimentSource, *, paper: bool = False) -> None:
+def _check_source(source: object, what: str) -> None:
+    if isinstance(source, str) and ":" not in source:
+        raise ValueError(f"{what} must be 'module:function', got {source!r}")
+
+
+def register_experiment(
+    name: str,
+    source: ExperimentSource,
+    *,
+    paper: bool = False,
+    analysis: AnalysisSource | None = None,
+) -> None:
     """Register an experiment under ``name`` (replacing any earlier one).
 
     Parameters
@@ -57,12 +82,21 @@ def register_experiment(name: str, source: ExperimentSource, *, paper: bool = Fa
         The config, a function returning it, or ``"module:function"`` naming one.
     paper : bool
         ``True`` puts it in ``lazyrl reproduce`` (the paper's experiments).
+    analysis : callable or str, optional
+        The experiment's analysis (:data:`AnalysisHook`), or ``"module:function"`` naming
+        it (imported when first needed). Every run folder whose experiment is named
+        ``name`` gets it after its run, from ``lazyrl resume`` and from ``lazyrl plot`` —
+        in a process that registered it (the built-in experiments are always registered;
+        one registered in a script is known only in that script's process).
     """
     if not isinstance(name, str) or not name:
         raise ValueError(f"experiment name must be a non-empty string, got {name!r}")
-    if isinstance(source, str) and ":" not in source:
-        raise ValueError(f"source must be 'module:function', got {source!r}")
-    _EXPERIMENTS[name] = _Entry(name, source, paper)
+    _check_source(source, "source")
+    if analysis is not None:
+        _check_source(analysis, "analysis")
+        if not isinstance(analysis, str) and not callable(analysis):
+            raise TypeError(f"analysis must be a function or 'module:function', got {analysis!r}")
+    _EXPERIMENTS[name] = _Entry(name, source, paper, analysis)
 
 
 def list_experiments() -> list[str]:
@@ -96,6 +130,57 @@ def get_experiment(name: str) -> ExperimentConfig:
     if not isinstance(config, ExperimentConfig) or config.name != name:
         raise ValueError(f"experiment {name!r} resolved to {config!r}, not a config named {name!r}")
     return config
+
+
+def get_analysis(name: str) -> AnalysisHook | None:
+    """The analysis registered with the experiment ``name``; None when the name is not
+    registered or was registered without one.
+
+    This is how every run folder finds its analysis: by the experiment name in its
+    ``config.json``, never by a module named in a file.
+    """
+    entry = _EXPERIMENTS.get(name) if isinstance(name, str) else None
+    if entry is None or entry.analysis is None:
+        return None
+    hook = entry.analysis
+    if isinstance(hook, str):  # a string registered in code, not one read from a file
+        module, _, attr = hook.partition(":")
+        hook = getattr(importlib.import_module(module), attr)
+    return hook
+
+
+def analysis_name(name: str) -> str | None:
+    """``"module:function"`` of the analysis registered with ``name`` (None without one),
+    to compare with what an older ``config.json`` names; nothing is imported."""
+    entry = _EXPERIMENTS.get(name) if isinstance(name, str) else None
+    if entry is None or entry.analysis is None:
+        return None
+    hook = entry.analysis
+    if isinstance(hook, str):
+        return hook
+    return f"{getattr(hook, '__module__', '?')}:{getattr(hook, '__qualname__', '?')}"
+
+
+def legacy_analysis_notice(config: Any, where: str) -> str | None:
+    """What to tell the user when a config (a mapping read from ``where``) names an
+    analysis hook, as files written before analyses moved to the registry do.
+
+    Returns None when it names none, or names the very hook registered with its
+    experiment (an older run folder of a built-in experiment); else a sentence saying
+    that the name is ignored and which analysis the run gets instead.
+    """
+    if not isinstance(config, Mapping) or config.get("analysis") is None:
+        return None
+    named, experiment = config.get("analysis"), config.get("name")
+    registered = analysis_name(experiment) if isinstance(experiment, str) else None
+    if named == registered:
+        return None
+    instead = (f"its experiment {experiment!r} gets the analysis registered with it "
+               f"({registered})" if registered is not None
+               else f"no analysis is registered with its experiment {experiment!r}, so none runs")
+    return (f"{where} names the analysis {named!r}: it is not imported (a run folder or "
+            f"config file never names code to run; analyses are looked up by experiment "
+            f"name in the registry); {instead}")
 
 
 # -- the references experiment ---------------------------------------------------------
@@ -167,7 +252,6 @@ def references_config() -> ExperimentConfig:
         eval_every=5,
         last_trials=5,
         quick=QuickConfig(seeds=2, trials=2),
-        analysis="lazyrl.experiments.catalog:analyze_references",
     )
 
 
@@ -284,7 +368,10 @@ def _lqr_claims(run: Any) -> list[dict[str, Any]]:
     return out
 
 
-register_experiment("references", references_config, paper=True)
-register_experiment("fig1-forgetting", "lazyrl.experiments.figure1:config", paper=True)
-register_experiment("fig3-prioritized-sweeping", "lazyrl.experiments.figure3:config", paper=True)
-register_experiment("domains", "lazyrl.experiments.figure3:domains_config", paper=True)
+register_experiment("references", references_config, paper=True, analysis=analyze_references)
+register_experiment("fig1-forgetting", "lazyrl.experiments.figure1:config", paper=True,
+                    analysis="lazyrl.experiments.figure1:analyze")
+register_experiment("fig3-prioritized-sweeping", "lazyrl.experiments.figure3:config", paper=True,
+                    analysis="lazyrl.experiments.figure3:analyze")
+register_experiment("domains", "lazyrl.experiments.figure3:domains_config", paper=True,
+                    analysis="lazyrl.experiments.figure3:analyze_domains")

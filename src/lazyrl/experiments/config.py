@@ -24,6 +24,12 @@ DEFAULT_EVAL_SEEDS: tuple[int, ...] = (1000, 1001, 1002, 1003, 1004)
 
 _T = TypeVar("_T")
 
+LEGACY_KEYS = frozenset({"analysis"})
+"""Experiment keys that older files hold and :meth:`ExperimentConfig.from_dict` ignores.
+``analysis`` named a ``"module:function"`` hook that the runner imported; a run folder
+could thus run any module's code, so the analysis now comes from the experiment registry
+by the experiment's name (:func:`lazyrl.experiments.catalog.get_analysis`)."""
+
 
 def _check_label(value: Any, what: str) -> str:
     if not isinstance(value, str) or not _LABEL.match(value):
@@ -330,10 +336,11 @@ class ExperimentConfig:
     last_trials: int = 10
     """``summary.json`` also summarizes the mean return of each run's last this many trials."""
     quick: QuickConfig = field(default_factory=QuickConfig)
-    """What quick mode changes."""
-    analysis: str | None = None
-    """``"module:function"`` called with the run folder after the run; it returns the
-    claims table and a markdown section (:class:`lazyrl.experiments.results.Analysis`)."""
+    """What quick mode changes.
+
+    There is no analysis field: an experiment's analysis is the code registered with it
+    under its name (:func:`lazyrl.experiments.register_experiment`), because a config is
+    what a run folder's ``config.json`` holds, and a file must never name code to run."""
 
     def __post_init__(self) -> None:
         _check_label(self.name, "experiment name")
@@ -371,10 +378,6 @@ class ExperimentConfig:
         object.__setattr__(self, "seed_values", values)
         if not isinstance(self.quick, QuickConfig):
             raise TypeError(f"quick must be a QuickConfig, got {self.quick!r}")
-        if self.analysis is not None and (
-            not isinstance(self.analysis, str) or ":" not in self.analysis
-        ):
-            raise ValueError(f"analysis must be a 'module:function' string, got {self.analysis!r}")
 
     # -- derived ---------------------------------------------------------------
 
@@ -479,11 +482,17 @@ class ExperimentConfig:
     def from_dict(cls, data: Mapping[str, Any]) -> ExperimentConfig:
         """Build from a ``to_dict`` mapping (e.g. a run's ``config.json``).
 
+        An ``"analysis"`` key (a ``"module:function"`` string that older run folders
+        hold) is accepted and ignored: nothing a file names is imported (see
+        :data:`LEGACY_KEYS`).
+
         Raises
         ------
         ValueError
             On an unknown key (naming it), or any invalid value.
         """
+        if isinstance(data, Mapping):
+            data = {k: v for k, v in data.items() if k not in LEGACY_KEYS}
         kw = _from_mapping(cls, data, "an experiment")
         kw["envs"] = tuple(EnvConfig.from_dict(e) for e in kw.get("envs", ()))
         kw["agents"] = tuple(AgentConfig.from_dict(a) for a in kw.get("agents", ()))

@@ -91,7 +91,6 @@ def config() -> ExperimentConfig:
         eval_every=10,
         last_trials=10,
         quick=QuickConfig(seeds=3),
-        analysis="lazyrl.experiments.figure1:analyze",
     )
 
 

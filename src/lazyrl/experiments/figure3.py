@@ -116,7 +116,6 @@ def config() -> ExperimentConfig:
         eval_first=20,
         last_trials=20,
         quick=QuickConfig(seeds=3, trials=30),
-        analysis="lazyrl.experiments.figure3:analyze",
     )
 
 
@@ -158,7 +157,6 @@ def domains_config() -> ExperimentConfig:
         eval_every=10,
         last_trials=5,
         quick=QuickConfig(seeds=2, trial_fraction=0.1),
-        analysis="lazyrl.experiments.figure3:analyze_domains",
     )
 
 

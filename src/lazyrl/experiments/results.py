@@ -9,12 +9,11 @@ and 95% t-interval over seeds (DOMAINS.md §8.15).
 from __future__ import annotations
 
 import csv
-import importlib
 import json
 import math
 import os
 import tempfile
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -365,22 +364,22 @@ def matrix(
 # -- analysis hooks and tables ---------------------------------------------------
 
 
-def run_analysis(spec: str, run_dir: Path) -> Analysis:
-    """Call the ``"module:function"`` analysis hook with ``run_dir``.
+def run_analysis(hook: Callable[[Path], Any], run_dir: Path) -> Analysis:
+    """Call an analysis hook (from the experiment registry:
+    :func:`lazyrl.experiments.catalog.get_analysis`) with ``run_dir``.
 
     The hook returns an :class:`Analysis`, or a ``(claims, markdown)`` pair, or a dict
     with those keys.
     """
-    module, _, attr = spec.partition(":")
-    fn = getattr(importlib.import_module(module), attr)
-    out = fn(run_dir)
+    out = hook(run_dir)
     if isinstance(out, Analysis):
         return out
     if isinstance(out, tuple) and len(out) == 2:
         return Analysis(list(out[0]), str(out[1]))
     if isinstance(out, Mapping):
         return Analysis(list(out.get("claims", [])), str(out.get("markdown", "")))
-    raise TypeError(f"analysis hook {spec} returned {type(out).__name__}, not an Analysis")
+    name = getattr(hook, "__qualname__", repr(hook))
+    raise TypeError(f"analysis hook {name} returned {type(out).__name__}, not an Analysis")
 
 
 def fmt(value: Any, digits: int = 4) -> str:

@@ -22,6 +22,7 @@ import sys
 import threading
 import time
 import traceback
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -32,6 +33,7 @@ import numpy as np
 
 from lazyrl.agents.registry import AgentSpec, _check_params, agent_spec, make_agent, register_agent
 from lazyrl.experiments import results as res
+from lazyrl.experiments.catalog import get_analysis, legacy_analysis_notice
 from lazyrl.experiments.config import EnvConfig, EvalConfig, ExperimentConfig
 from lazyrl.experiments.evaluation import evaluate, normalized_score, zero_action_return
 from lazyrl.experiments.provenance import platform_info, platforms_of
@@ -287,10 +289,23 @@ def load_experiment(name_or_config: str | os.PathLike[str] | ExperimentConfig) -
         data = json.loads(path.read_text(encoding="utf-8"))
         if not isinstance(data, dict):
             raise ValueError(f"experiment file {text!r} must hold a JSON object")
-        return ExperimentConfig.from_dict(data.get("config", data))
+        return _experiment_from(data.get("config", data), path)
     from lazyrl.experiments.catalog import get_experiment
 
     return get_experiment(text)
+
+
+def _experiment_from(data: Any, path: Path) -> ExperimentConfig:
+    """The experiment of a file's mapping; errors name the file, and a hook named in it
+    (older files) is reported as not imported."""
+    try:
+        cfg = ExperimentConfig.from_dict(data)
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{path}: not a valid experiment: {exc}") from None
+    notice = legacy_analysis_notice(data, str(path))
+    if notice:
+        warnings.warn(notice, RuntimeWarning, stacklevel=3)
+    return cfg
 
 
 def _check_jobs(jobs: int | None) -> int:
@@ -669,7 +684,7 @@ def resume_run(
         raise ValueError(f"{cfg_file} is not valid JSON ({exc})") from exc
     if not isinstance(meta, dict) or "config" not in meta:
         raise ValueError(f"{cfg_file} has no 'config' entry")
-    cfg = ExperimentConfig.from_dict(meta["config"])
+    cfg = _experiment_from(meta["config"], cfg_file)
     n_jobs = _check_jobs(jobs)
     specs = {str(e.label): _preflight_env(e) for e in cfg.envs}
     tasks = _tasks(cfg, specs)
@@ -763,9 +778,10 @@ def _write_results(
         summary["plots"] = [p.name for p in plot_run(run_dir)]
     except Exception as exc:
         failures.append({"run": "plots", "kind": "plots", "error": f"{type(exc).__name__}: {exc}"})
-    if cfg.analysis:
+    hook = get_analysis(cfg.name)  # by name from the registry: config.json names no code
+    if hook is not None:
         try:
-            analysis = res.run_analysis(cfg.analysis, run_dir)
+            analysis = res.run_analysis(hook, run_dir)
             summary["claims"] = analysis.claims
             summary["analysis_markdown"] = analysis.markdown
             (run_dir / ANALYSIS_FILE).write_text(analysis.markdown, encoding="utf-8")
@@ -784,7 +800,12 @@ def reanalyze(run_dir: str | os.PathLike[str]) -> Path | None:
     """Rewrite a finished run's ``analysis.md`` and the claims in its ``summary.json`` with
     the experiment's analysis hook as the code has it now (the data files are not touched).
 
-    Returns the analysis file, or None when the run's experiment has no analysis hook.
+    The hook is the one registered with the experiment's name
+    (:func:`lazyrl.experiments.catalog.get_analysis`); a ``"module:function"`` that an
+    older ``config.json`` names is not imported (a ``RuntimeWarning`` says so).
+
+    Returns the analysis file, or None when no analysis is registered with the run's
+    experiment.
 
     Raises
     ------
@@ -792,10 +813,18 @@ def reanalyze(run_dir: str | os.PathLike[str]) -> Path | None:
         If ``run_dir`` is not a readable run folder (the message names the missing file).
     """
     run = res.load_run(run_dir)
-    spec = run.config.get("analysis")
-    if not spec:
+    notice = legacy_analysis_notice(run.config, str(run.path / res.CONFIG_FILE))
+    if notice:
+        warnings.warn(notice, RuntimeWarning, stacklevel=2)
+    name = run.config["name"]
+    hook = get_analysis(name)
+    if hook is None:
         return None
-    analysis = res.run_analysis(str(spec), run.path)  # fails before anything is written
+    try:  # fails before anything is written
+        analysis = res.run_analysis(hook, run.path)
+    except Exception as exc:
+        raise ValueError(f"the analysis of {name!r} failed on the files of {run.path}: "
+                         f"{type(exc).__name__}: {exc}") from exc
     summary = dict(run.summary)
     summary["claims"] = analysis.claims
     summary["analysis_markdown"] = analysis.markdown
