@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -25,6 +26,7 @@ from lazyrl.experiments import (
     ReferenceConfig,
     catalog,
     register_experiment,
+    resume_run,
     run_experiment,
 )
 
@@ -153,5 +155,51 @@ def test_analyses_are_found_by_experiment_name_in_the_registry(tmp_path):
     # a built-in experiment's registered analysis is the one a run folder of it gets
     assert catalog.get_analysis("references") is catalog.analyze_references
     assert catalog.get_analysis("nope") is None
+
+
+# -- 5. every file is written atomically, with the umask's modes --------------------------
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o027])
+def test_every_file_of_a_run_is_written_atomically_with_the_umask_modes(
+    tmp_path, monkeypatch, umask
+):
+    import lazyrl._files as files
+    from lazyrl.experiments import plots
+    from lazyrl.experiments.report import write_report
+
+    written: list[Path] = []
+    real = files.atomic_write
+
+    def spy(path, write):
+        written.append(Path(path).resolve())
+        return real(path, write)
+
+    monkeypatch.setattr(files, "atomic_write", spy)  # what atomic_write_text calls
+    monkeypatch.setattr(plots, "atomic_write", spy)  # the plots' PNGs
+    register_experiment("drift", _drift(), analysis=lambda d: ([], "analysed\n"))
+    cfg = _drift(agents=(AgentConfig("steady", "steady", {"level": 0.3}),
+                         AgentConfig("bad", "steady", {"fail_at_trial": 2})), seeds=1)
+    old = os.umask(umask)
+    try:
+        with pytest.warns(RuntimeWarning, match="failed"):
+            run = run_experiment(cfg, out=tmp_path / "drift", jobs=1, progress=False,
+                                 strict=False)
+        with pytest.warns(RuntimeWarning, match="failed"):
+            resume_run(run, jobs=1, progress=False, strict=False)
+        write_report(tmp_path, ["drift"], quick=False)
+    finally:
+        os.umask(old)
+    files_made = sorted(p for p in tmp_path.rglob("*") if p.is_file())
+    names = {p.name for p in files_made}
+    assert {"config.json", "trials.csv", "summary.json", "analysis.md", "errors.txt",
+            "returns_Drift-v0.png", "eval_score.png", "report.md",
+            "Drift-v0__steady__0.json"} <= names
+    modes = {str(p.relative_to(tmp_path)): oct(stat.S_IMODE(p.stat().st_mode))
+             for p in files_made}
+    assert set(modes.values()) == {oct(0o666 & ~umask)}, modes
+    not_atomic = [str(p) for p in files_made if p.resolve() not in written]
+    assert not not_atomic, f"written without lazyrl._files: {not_atomic}"
+    assert not [p for p in files_made if p.name.endswith(".tmp")]
 
 

@@ -1,11 +1,12 @@
-"""Learning curves drawn from a run folder's files alone (STYLE.md 20).
+"""Learning curves drawn from a run folder's files alone.
 
 ``plot_run`` reads ``config.json``, ``trials.csv`` and ``summary.json`` — never the
 runner's objects — so any run folder can be re-plotted later, on another machine. Curves
 show the mean reward per trial (the undiscounted return, DOMAINS.md §8.4) over seeds
 with a 95% band (§8.15) per agent, and the reference agents as dashed lines (the paper's
 "optimal policy" line of Figure 1). Rendering uses matplotlib's Agg canvas directly (no
-screen and no global backend change).
+screen and no global backend change); each PNG is written atomically with the umask's
+mode (:func:`lazyrl._files.atomic_write`), so a killed redraw leaves the old plot.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
+from lazyrl._files import atomic_write
 from lazyrl.experiments.results import RunFiles, band, load_run, matrix
 
 EVAL_PLOT = "eval_score.png"
@@ -28,6 +30,11 @@ EVAL_PLOT = "eval_score.png"
 def returns_plot_name(env_label: str) -> str:
     """File name of the reward-per-trial plot of one env."""
     return f"returns_{env_label}.png"
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    """Render ``fig`` to a PNG at ``path``, atomically."""
+    return atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
 
 
 def _env_agents(config: dict[str, Any], env_label: str) -> list[str]:
@@ -85,9 +92,7 @@ def _plot_env(run: RunFiles, env: dict[str, Any]) -> Path:
     ax.grid(alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize="small")
-    path = run.path / returns_plot_name(label)
-    fig.savefig(path, dpi=100)
-    return path
+    return _save(fig, run.path / returns_plot_name(label))
 
 
 def _eval_column(run: RunFiles, env_label: str) -> str | None:
@@ -130,9 +135,7 @@ def _plot_eval(run: RunFiles, envs: Sequence[dict[str, Any]]) -> Path | None:
         ax.set_xlabel("trial")
         ax.grid(alpha=0.3)
         ax.legend(fontsize="small")
-    path = run.path / EVAL_PLOT
-    fig.savefig(path, dpi=100)
-    return path
+    return _save(fig, run.path / EVAL_PLOT)
 
 
 def plot_run(run_dir: str | os.PathLike[str]) -> list[Path]:

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from lazyrl._files import atomic_write_text
 from lazyrl.experiments.catalog import paper_experiments
 from lazyrl.experiments.results import fmt, load_run, markdown_table
 from lazyrl.experiments.runner import RunFailedError, prepare, run_experiment
@@ -175,6 +176,4 @@ def write_report(
         "",
     ]
     sections = [_experiment_section(out, n) for n in names]
-    path = out / REPORT_FILE
-    path.write_text("\n".join(header) + "\n" + "\n".join(sections), encoding="utf-8")
-    return path
+    return atomic_write_text(out / REPORT_FILE, "\n".join(header) + "\n" + "\n".join(sections))

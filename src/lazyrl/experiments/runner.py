@@ -31,6 +31,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from lazyrl._files import atomic_write_text
 from lazyrl.agents.registry import AgentSpec, _check_params, agent_spec, make_agent, register_agent
 from lazyrl.experiments import results as res
 from lazyrl.experiments.catalog import get_analysis, legacy_analysis_notice
@@ -768,10 +769,10 @@ def _write_results(
                                         if r.error is None)
     if missing:
         summary["missing"] = list(missing)
+    traces = [f"== {r.task.name}\n{r.trace}" for r in results if r.error]
+    if traces:  # written now, in case plots or the analysis are killed
+        atomic_write_text(run_dir / ERRORS_FILE, "\n".join(traces))
     res.write_json(run_dir / res.SUMMARY_FILE, summary)
-    if failures:
-        traces = "\n".join(f"== {r.task.name}\n{r.trace}" for r in results if r.error)
-        (run_dir / ERRORS_FILE).write_text(traces, encoding="utf-8")
     from lazyrl.experiments.plots import plot_run
 
     try:
@@ -784,13 +785,13 @@ def _write_results(
             analysis = res.run_analysis(hook, run_dir)
             summary["claims"] = analysis.claims
             summary["analysis_markdown"] = analysis.markdown
-            (run_dir / ANALYSIS_FILE).write_text(analysis.markdown, encoding="utf-8")
+            atomic_write_text(run_dir / ANALYSIS_FILE, analysis.markdown)
         except Exception as exc:
             failures.append(
                 {"run": "analysis", "kind": "analysis", "error": f"{type(exc).__name__}: {exc}"}
             )
-            with (run_dir / ERRORS_FILE).open("a", encoding="utf-8") as fh:
-                fh.write(f"== analysis\n{traceback.format_exc()}")
+            traces.append(f"== analysis\n{traceback.format_exc()}")
+            atomic_write_text(run_dir / ERRORS_FILE, "\n".join(traces))
     summary["errors"] = failures
     res.write_json(run_dir / res.SUMMARY_FILE, summary)
     return failures
@@ -829,7 +830,7 @@ def reanalyze(run_dir: str | os.PathLike[str]) -> Path | None:
     summary["claims"] = analysis.claims
     summary["analysis_markdown"] = analysis.markdown
     out = run.path / ANALYSIS_FILE
-    out.write_text(analysis.markdown, encoding="utf-8")
+    atomic_write_text(out, analysis.markdown)
     res.write_json(run.path / res.SUMMARY_FILE, summary)
     return out
 
