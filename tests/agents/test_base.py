@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import pickle
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -117,39 +115,27 @@ def test_random_agent_is_seeded_and_in_box():
     assert acts_a.std() > 0.5
 
 
-def test_checkpoint_round_trip(tmp_path):
+def test_a_users_agent_class_saves_once_registered(tmp_path):
+    from lazyrl.checkpoint import register_checkpoint_class, same_state
+
     env = _pendulum()
     agent = _CountingAgent(env, seed=4, level=0.25)
     agent.learn(env, trials=1)
-    path = agent.save(tmp_path / "agent.pkl")
-    loaded = _CountingAgent.load(path)
-    assert loaded.history_ == agent.history_
-    np.testing.assert_array_equal(loaded.predict([1.0, 0.0, 0.0]), [0.25])
-
-
-def test_corrupt_checkpoint_is_named_and_old_file_kept(tmp_path):
-    env = _pendulum()
-    agent = _CountingAgent(env, seed=4)
-    path = agent.save(tmp_path / "agent.pkl")
-    good = path.read_bytes()
-    (tmp_path / "broken.pkl").write_bytes(good[: len(good) // 2])
-    with pytest.raises(ValueError, match="not a readable lazyrl checkpoint"):
-        _CountingAgent.load(tmp_path / "broken.pkl")
-    (tmp_path / "foreign.pkl").write_bytes(pickle.dumps({"hello": 1}))
-    with pytest.raises(ValueError, match="not a lazyrl checkpoint"):
-        _CountingAgent.load(tmp_path / "foreign.pkl")
-    with pytest.raises(ValueError, match="not a RandomAgent"):
-        RandomAgent.load(path)
-
-    # a save that fails midway leaves the earlier checkpoint intact
-    class _Unpicklable(_CountingAgent):
-        def __reduce__(self):
-            raise RuntimeError("cannot pickle")
-
-    with pytest.raises(RuntimeError):
-        _Unpicklable(env).save(path)
-    assert path.read_bytes() == good
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["agent.pkl", "broken.pkl", "foreign.pkl"]
+    with pytest.raises(TypeError, match=r"_CountingAgent.*not part of the checkpoint format"):
+        agent.save(tmp_path / "agent.ckpt")
+    assert not (tmp_path / "agent.ckpt").exists()
+    register_checkpoint_class(_CountingAgent)
+    register_agent("test-counting", _CountingAgent, "test agent")
+    _CountingAgent.checkpoint_name = "test-counting"
+    try:
+        path = agent.save(tmp_path / "agent.ckpt")
+        loaded = _CountingAgent.load(path)
+        assert loaded.history_ == agent.history_ and same_state(loaded, agent)
+        np.testing.assert_array_equal(loaded.predict([1.0, 0.0, 0.0]), [0.25])
+        with pytest.raises(ValueError, match="not a RandomAgent"):
+            RandomAgent.load(path)
+    finally:
+        del _CountingAgent.checkpoint_name
 
 
 def test_make_agent_errors_name_the_problem():

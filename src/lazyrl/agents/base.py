@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import abc
 import os
-import pickle
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -27,9 +25,6 @@ import numpy as np
 
 from lazyrl._validation import as_finite_vector
 from lazyrl.types import FloatArray, TrialCallback, TrialStats
-
-_CHECKPOINT_MAGIC = "lazyrl-agent-checkpoint"
-_CHECKPOINT_VERSION = 1
 
 
 def _box(space: Any, what: str) -> gym.spaces.Box:
@@ -121,56 +116,39 @@ class BaseAgent(abc.ABC):
         return self
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write a checkpoint atomically: an existing file is replaced only once the new
-        one is complete, so a failure never loses what was saved before."""
-        path = Path(path)
-        payload = {
-            "magic": _CHECKPOINT_MAGIC,
-            "version": _CHECKPOINT_VERSION,
-            "class": f"{type(self).__module__}.{type(self).__qualname__}",
-            "agent": self,
-        }
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                pickle.dump(payload, fh, protocol=pickle.HIGHEST_PROTOCOL)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        """Write a checkpoint (:func:`lazyrl.checkpoint.save_agent`): the agent's whole state
+        as JSON and ``.npy`` arrays with a SHA-256, no pickle (``docs/checkpoints.md``).
+
+        The write is atomic: an existing file is replaced only once the new one is complete
+        and on disk, so a failure or a kill never loses what was saved before.
+
+        Raises
+        ------
+        TypeError
+            Naming the attribute that cannot be saved (e.g. a model feature given as a
+            Python callable), before anything is written.
+        """
+        from lazyrl.checkpoint import save_agent
+
+        return save_agent(self, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> BaseAgent:
-        """Read a checkpoint written by :meth:`save`.
-
-        Only load checkpoints you trust: the format is a pickle.
+        """Read a checkpoint written by :meth:`save`; an alias of
+        :func:`lazyrl.load_agent` that also checks the class.
 
         Raises
         ------
         ValueError
-            If the file is not a lazyrl checkpoint, is truncated or corrupt, or holds an
-            agent of another class than ``cls``.
+            If the file is not a lazyrl checkpoint, is damaged or edited (its SHA-256
+            fails), is a pickle from lazyrl 0.1 (the message says how to convert it), or
+            holds an agent of another class than ``cls``.
         """
-        path = Path(path)
-        try:
-            with path.open("rb") as fh:
-                payload = pickle.load(fh)
-        except FileNotFoundError:
-            raise
-        except Exception as exc:  # truncated or foreign bytes raise many kinds of errors
-            raise ValueError(f"{path} is not a readable lazyrl checkpoint ({exc})") from exc
-        if not isinstance(payload, dict) or payload.get("magic") != _CHECKPOINT_MAGIC:
-            raise ValueError(f"{path} is not a lazyrl checkpoint")
-        if payload.get("version") != _CHECKPOINT_VERSION:
-            raise ValueError(
-                f"{path} has checkpoint version {payload.get('version')!r}; "
-                f"this lazyrl reads version {_CHECKPOINT_VERSION}"
-            )
-        agent = payload.get("agent")
+        from lazyrl.checkpoint import load_agent
+
+        agent = load_agent(path)
         if not isinstance(agent, cls):
-            raise ValueError(f"{path} holds a {payload.get('class')}, not a {cls.__name__}")
+            raise ValueError(f"{path} holds a {type(agent).__qualname__}, not a {cls.__name__}")
         return agent
 
     # -- hooks ------------------------------------------------------------------

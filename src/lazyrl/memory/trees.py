@@ -69,7 +69,7 @@ class TreeSet:
         self.home = np.full(65, -1, dtype=np.int64)  # by id; the last slot is the −1 sentinel
         self.n_builds = 0
         self._serial = 0
-        self._pending: list[IntArray] = []  # id sets of the trees to rebuild after unpickling
+        self._pending: list[tuple[IntArray, int, int]] = []  # trees to rebuild after loading
 
     @property
     def n_points(self) -> int:
@@ -166,8 +166,10 @@ class TreeSet:
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     def __getstate__(self) -> dict[str, Any]:
+        # a cKDTree is a cache of its points: keep what rebuilds each tree exactly as it was
+        # (its ids, stale entries included, its serial and stale count), not the tree
         state = self.__dict__.copy()
-        state["trees"] = [t.map[:-1][self.home[t.map[:-1]] == t.serial] for t in self.trees]
+        state["trees"] = [(t.map[:-1].copy(), t.serial, t.dead) for t in self.trees]
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -176,8 +178,22 @@ class TreeSet:
         self.trees = []
 
     def restore(self, pts: FloatArray) -> None:
-        """Rebuild the trees after unpickling (their id sets were saved, not the trees)."""
-        builds = self.n_builds
-        self.trees = [self._build(ids, pts) for ids in self._pending if ids.size]
-        self.n_builds = builds
+        """Rebuild the trees after loading (their ids were saved, not the trees).
+
+        Each tree gets back its ids in their order, its serial and its stale count, so the
+        index behaves afterwards as it would have without the round trip. A stale entry's
+        point has moved or gone since its tree was built; it is built at the id's current
+        point (the origin for a removed id): :meth:`valid` masks stale entries, and a query
+        asks each tree for ``k + dead`` points, so where they sit does not change an answer.
+        """
+        trees = []
+        for ids, serial, dead in self._pending:
+            at = pts[ids]
+            if dead:
+                at = np.where(np.isfinite(at), at, 0.0)
+            tree = cKDTree(at, leafsize=self.leafsize, balanced_tree=False, compact_nodes=False)
+            t = StaticTree(tree, ids, int(serial))
+            t.dead = int(dead)
+            trees.append(t)
+        self.trees = trees
         self._pending = []

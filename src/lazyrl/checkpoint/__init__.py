@@ -1,0 +1,224 @@
+"""Agent checkpoints that cannot run code: JSON and ``.npy`` arrays, checked by SHA-256.
+
+:func:`save_agent` writes an agent's whole state — memory, model, planner, exploration,
+random streams, history — so that learning continued from the file equals learning that
+never stopped; :func:`load_agent` reads it back, picking the class by the agent's registered
+name. Nothing in the file is ever unpickled, imported or called by name: the format
+(:mod:`lazyrl.checkpoint.archive`, :mod:`lazyrl.checkpoint.state`; ``docs/checkpoints.md``)
+holds data only, and every class and function it may name comes from a fixed table in
+code. Checkpoints from lazyrl 0.1 were pickles; :func:`convert_pickle_checkpoint`
+(``lazyrl convert --trust``) turns one that you trust into this format.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import platform
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lazyrl.checkpoint.archive import read_archive, write_archive
+from lazyrl.checkpoint.state import (
+    arrays_equal,
+    class_name,
+    class_table,
+    decode,
+    encode,
+    register_checkpoint_class,
+)
+
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "agent_name",
+    "checkpoint_info",
+    "convert_pickle_checkpoint",
+    "load_agent",
+    "register_checkpoint_class",
+    "same_state",
+    "save_agent",
+]
+
+FORMAT = "lazyrl-checkpoint"
+"""The ``format`` field of every checkpoint's metadata."""
+FORMAT_VERSION = 2
+"""The version this lazyrl writes and reads (1 was the pickle of lazyrl 0.1)."""
+
+_PLANNER_AGENTS = {"prioritized": "ps", "random": "dyna", "lookahead": "lookahead"}
+_REFERENCE_AGENTS = {
+    "lazyrl.agents.reference:RandomAgent": "random",
+    "lazyrl.envs.cart_centering:CartCenteringLQR": "lqr",
+    "lazyrl.envs.cart_pole:CartPoleLQR": "lqr",
+    "lazyrl.envs.lane_following:LaneFollowingLQR": "lqr",
+    "lazyrl.envs.tailgating:IDMController": "idm",
+    "lazyrl.envs.tailgating:TimeGapController": "time-gap",
+    "lazyrl.agents.neural_q:NeuralQ": "nn-q",
+}
+
+
+def agent_name(agent: Any) -> str:
+    """The registered name (:func:`lazyrl.list_agents`) of the agent ``agent`` is.
+
+    The planner decides among ``ps``/``dyna``/``lookahead`` and the smoother between
+    ``kr-q``/``lwr-q``; a user's agent class names itself with a ``checkpoint_name``
+    attribute.
+
+    Raises
+    ------
+    TypeError
+        For an agent whose name cannot be told.
+    """
+    own = getattr(agent, "checkpoint_name", None)
+    if isinstance(own, str):
+        return own
+    from lazyrl.agents.instance_sarsa import InstanceSarsa
+    from lazyrl.agents.model_based import ModelBasedAgent
+
+    if isinstance(agent, ModelBasedAgent):
+        return _PLANNER_AGENTS[agent.planner_name]
+    if isinstance(agent, InstanceSarsa):
+        return f"{agent.smoother}-q"
+    name = _REFERENCE_AGENTS.get(class_name(type(agent)))
+    if name is None:
+        raise TypeError(f"cannot tell the registered name of a {type(agent).__qualname__}: "
+                        "give its class a checkpoint_name attribute")
+    return name
+
+
+def _document(agent: Any) -> tuple[dict[str, Any], list[np.ndarray]]:
+    import lazyrl
+
+    tree, arrays = encode(agent)
+    config = getattr(agent, "make_params_", None)
+    config_tree, config_arrays = encode(config if config is not None else {}, "make_params_")
+    if config_arrays:  # settings are small: keep them readable in the JSON
+        config_tree = None
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "lazyrl_version": lazyrl.__version__,
+        "numpy_version": np.__version__,
+        "python_version": platform.python_version(),
+        "saved_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "agent": agent_name(agent),
+        "class": class_name(type(agent)),
+        "seed": agent.seed if isinstance(agent.seed, int) else None,
+        "config": config_tree,
+        "n_trials": len(getattr(agent, "history_", [])),
+        "state": tree,
+    }, arrays
+
+
+def save_agent(agent: Any, path: str | os.PathLike[str]) -> Path:
+    """Write ``agent`` to ``path`` atomically (an existing file is replaced only once the new
+    one is complete and on disk).
+
+    Raises
+    ------
+    TypeError
+        Naming the attribute that cannot be saved (e.g. a DPN feature given as a Python
+        callable), before anything is written.
+    """
+    document, arrays = _document(agent)
+    return write_archive(path, document, arrays)
+
+
+def checkpoint_info(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The metadata of a checkpoint (everything but the state), after verifying the file."""
+    document, _ = read_archive(path)
+    _check_header(Path(path), document)
+    return {k: v for k, v in document.items() if k != "state"}
+
+
+def _check_header(path: Path, document: dict[str, Any]) -> None:
+    if document.get("format") != FORMAT:
+        raise ValueError(f"{path} is not a lazyrl checkpoint")
+    version = document.get("format_version")
+    if version != FORMAT_VERSION:
+        raise ValueError(f"{path} has checkpoint format {version!r}; this lazyrl reads "
+                         f"format {FORMAT_VERSION}" + (" (upgrade lazyrl)" if isinstance(
+                             version, int) and version > FORMAT_VERSION else ""))
+
+
+def load_agent(path: str | os.PathLike[str]) -> Any:
+    """Read an agent saved by :func:`save_agent` (or ``agent.save``).
+
+    The file's SHA-256 is checked first; then the agent's registered name picks the class
+    (:func:`lazyrl.agents.agent_spec`), and the state must rebuild an agent of that name
+    and class, whose memory and model pass their consistency checks.
+
+    Raises
+    ------
+    FileNotFoundError
+        If there is no such file.
+    ValueError
+        Naming the file and the problem: not a checkpoint, a pickle from lazyrl 0.1 (the
+        message says how to convert it), damaged or edited bytes, another format version,
+        an unknown agent name, or a state that does not make a consistent agent.
+    """
+    from lazyrl.agents.base import BaseAgent
+    from lazyrl.agents.registry import agent_spec
+    from lazyrl.checkpoint.verify import check_agent
+
+    path = Path(path)
+    document, arrays = read_archive(path)
+    _check_header(path, document)
+    name, cls_name = document.get("agent"), document.get("class")
+    try:
+        agent_spec(name if isinstance(name, str) else repr(name))
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    cls = class_table().get(cls_name) if isinstance(cls_name, str) else None
+    if cls is None or not issubclass(cls, BaseAgent):
+        raise ValueError(f"{path}: {cls_name!r} is not an agent class lazyrl loads")
+    try:
+        agent = decode(document["state"], arrays)
+        if type(agent) is not cls:
+            raise ValueError(f"its state holds a {type(agent).__qualname__}, not {cls_name}")
+        if agent_name(agent) != name:
+            raise ValueError(f"its state is a {agent_name(agent)!r} agent, not {name!r}")
+        check_agent(agent)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ValueError(f"{path}: the checkpoint's state is invalid: {exc}") from exc
+    return agent
+
+
+def same_state(a: Any, b: Any) -> bool:
+    """Whether two agents (or any encodable objects) have identical saved states: the same
+    tree and bit-identical arrays. Used to test round trips and refused inputs."""
+    tree_a, arrays_a = encode(a)
+    tree_b, arrays_b = encode(b)
+    return bool(tree_a == tree_b and arrays_equal(arrays_a, arrays_b))
+
+
+def convert_pickle_checkpoint(
+    source: str | os.PathLike[str], target: str | os.PathLike[str], *, trust: bool = False
+) -> Path:
+    """Convert a lazyrl 0.1 pickle checkpoint into this format.
+
+    Unpickling can run code hidden in the file, so this refuses unless ``trust=True`` —
+    say so only for files you wrote yourself. Even then the unpickler resolves only the
+    classes and functions of lazyrl's checkpoint tables and the few numpy and builtin
+    constructors a lazyrl 0.1 checkpoint uses; anything else (``os.system``, an import)
+    is refused before it is called.
+
+    Raises
+    ------
+    PermissionError
+        Without ``trust=True``.
+    ValueError
+        If ``source`` is not a lazyrl 0.1 checkpoint, or names anything outside the tables.
+    """
+    from lazyrl.checkpoint.legacy import read_pickle_checkpoint
+
+    if trust is not True:
+        raise PermissionError(
+            f"refusing to unpickle {source}: a pickle can run any code. Convert it only if "
+            "you trust it, with trust=True (lazyrl convert --trust)")
+    agent = read_pickle_checkpoint(Path(source))
+    out = save_agent(agent, target)
+    load_agent(out)  # what was written reads back
+    return out
