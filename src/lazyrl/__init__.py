@@ -7,6 +7,7 @@ prioritized sweeping. Importing the package registers its Gymnasium environments
 
 from lazyrl import envs as envs
 from lazyrl.agents import list_agents, make_agent, register_agent
+from lazyrl.checkpoint import load_agent
 from lazyrl.envs import ENV_IDS
 
 __version__ = "0.1.0"
@@ -15,6 +16,7 @@ __all__ = [
     "ENV_IDS",
     "__version__",
     "list_agents",
+    "load_agent",
     "make_agent",
     "register_agent",
     "run_experiment",

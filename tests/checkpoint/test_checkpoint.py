@@ -76,7 +76,7 @@ def test_a_malicious_pickle_is_refused_before_anything_runs(tmp_path: Path) -> N
     bad = tmp_path / "evil.ckpt"
     bad.write_bytes(pickle.dumps({"magic": "lazyrl-agent-checkpoint", "version": 1,
                                   "agent": _Marker(marker)}, protocol=pickle.HIGHEST_PROTOCOL))
-    for load in (load_agent, BaseAgent.load, InstanceSarsa.load):
+    for load in (lazyrl.load_agent, BaseAgent.load, InstanceSarsa.load):
         with pytest.raises(ValueError, match=r"pickle.*lazyrl convert --trust"):
             load(bad)
     with pytest.raises(PermissionError, match="can run any code"):
