@@ -3,15 +3,17 @@
 Bad input — an unknown env, agent or experiment, an unknown option, a count below 1, a
 folder without the run files — prints one line on stderr naming the problem, writes
 nothing and exits with status 2. A run whose cells failed exits with status 1 after
-writing what finished.
+writing what finished. Warnings (a cell that runs again, a file that names code, which is
+never imported) print as one ``lazyrl: warning:`` line each.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Sequence
-from typing import NoReturn
+from typing import NoReturn, TextIO
 
 _ENV_SUMMARIES = {
     "lazyrl/CartCenteringSmall-v0": "cart-centering CC-A, Figure 1 (Δt 0.2 s, world ±1, 50 steps)",
@@ -60,12 +62,21 @@ def _parser() -> _Parser:
     )
 
     resume = sub.add_parser(
-        "resume", help="finish an interrupted run in its folder (finished cells are kept)")
+        "resume", help="finish an interrupted run in its folder (finished cells are kept)",
+        description="Finish an interrupted run in its folder. A cell is kept only when it "
+        "matches the run (task, seed, trials and the hash of the config it ran under); the "
+        "others run again, with a warning. A config.json edited since the run started is "
+        "refused, naming the changed keys.")
     resume.add_argument("run_dir")
     resume.add_argument("--jobs", type=_positive, help="parallel worker processes")
     resume.add_argument("--quiet", action="store_true", help="no progress bar")
     resume.add_argument("--partial", action="store_true",
                         help="run nothing: write the run files from the cells finished so far")
+    resume.add_argument("--fresh", action="store_true",
+                        help="start the experiment of RUN_DIR/config.json (edited or not) "
+                        "afresh in a new folder; RUN_DIR is left as it is")
+    resume.add_argument("--out", help="with --fresh: the new folder (default "
+                        "<name>-<timestamp> beside RUN_DIR)")
 
     plot = sub.add_parser("plot", help="redraw a run folder's plots and analysis from its files")
     plot.add_argument("run_dir")
@@ -136,8 +147,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_resume(args: argparse.Namespace) -> int:
     from lazyrl.experiments.runner import resume_run
 
+    if args.fresh and args.partial:
+        raise _BadInput("--fresh and --partial do not go together: --partial runs nothing, "
+                        "--fresh runs everything anew")
+    if args.out is not None and not args.fresh:
+        raise _BadInput("--out is the folder of a fresh start; it needs --fresh")
     path = resume_run(args.run_dir, jobs=args.jobs, progress=False if args.quiet else None,
-                      partial=args.partial)
+                      partial=args.partial, fresh=args.fresh, out=args.out)
     print(f"results in {path}")
     return 0
 
@@ -195,6 +211,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     from lazyrl.experiments.runner import RunFailedError
 
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        return _main(argv, RunFailedError)
+
+
+def _main(argv: Sequence[str] | None, run_failed: type[Exception]) -> int:
     try:
         args = _parser().parse_args(list(argv) if argv is not None else None)
         commands = {
@@ -212,10 +234,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (_BadInput, ValueError, TypeError) as exc:
         print(f"lazyrl: error: {_one_line(exc)}", file=sys.stderr)
         return 2
-    except RunFailedError as exc:
+    except run_failed as exc:
         print(f"lazyrl: {_one_line(exc)}", file=sys.stderr)
         return 1
 
 
-def _one_line(exc: BaseException) -> str:
+def _one_line(exc: BaseException | Warning | str) -> str:
     return " ".join(str(exc).split())
+
+
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: TextIO | None = None, line: str | None = None) -> None:
+    """Warnings as the command's own one-line notices (the source line means nothing to a
+    user of the command)."""
+    print(f"lazyrl: warning: {_one_line(message)}", file=file or sys.stderr)

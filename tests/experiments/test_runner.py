@@ -256,7 +256,7 @@ def test_an_interrupted_run_resumes_to_the_same_files(tmp_path):
         (run / name).unlink()
     (run / "cells" / "Drift-v0__random__1.json").unlink()
     (run / "cells" / "Drift-v0__steady__0.json").write_text("{not json")
-    with pytest.warns(RuntimeWarning, match="steady__0.json is unreadable"):
+    with pytest.warns(RuntimeWarning, match=r"Drift-v0__steady__0 \(it is not valid JSON"):
         resume_run(run, jobs=2)
     assert _without_wall(run / "trials.csv") == _without_wall(whole / "trials.csv")
     meta = json.loads((run / "config.json").read_text())

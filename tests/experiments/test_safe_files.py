@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 from lazyrl_testkit import DRIFT_ID, install
 
+from lazyrl.cli import main
 from lazyrl.experiments import (
     AgentConfig,
     EnvConfig,
@@ -29,6 +30,7 @@ from lazyrl.experiments import (
     resume_run,
     run_experiment,
 )
+from lazyrl.experiments.results import read_trials
 
 
 @pytest.fixture(autouse=True)
@@ -157,6 +159,125 @@ def test_analyses_are_found_by_experiment_name_in_the_registry(tmp_path):
     assert catalog.get_analysis("nope") is None
 
 
+# -- 2. a cell that does not match its run is run again -----------------------------------
+
+
+def test_a_cell_that_does_not_match_the_run_is_run_again_with_a_warning(tmp_path):
+    cfg = _drift()
+    whole = run_experiment(cfg, out=tmp_path / "whole", jobs=1, progress=False)
+    run = run_experiment(cfg, out=tmp_path / "cut", jobs=1, progress=False)
+    cells = run / "cells"
+
+    def edit(name, change):
+        path = cells / f"{name}.json"
+        data = json.loads(path.read_text())
+        change(data)
+        path.write_text(json.dumps(data))
+
+    edit("Drift-v0__steady__0", lambda d: d.update(records=d["records"][:3]))  # 3 of 5
+    edit("Drift-v0__steady__1", lambda d: d.update(seed=7))
+    edit("Drift-v0__random__0", lambda d: d.update(agent="steady"))
+    edit("Drift-v0__random__1", lambda d: d["config"]["agent"]["params"].update(level=0.9))
+    edit("Drift-v0__ref-best__0", lambda d: d.pop("config_sha256"))  # as older cells were
+    edit("Drift-v0__eval-baseline", lambda d: d.update(baseline={}))
+    untouched = (cells / "Drift-v0__ref-best__1.json").read_bytes()
+    before = _snapshot(run)
+    # a partial resume runs nothing: it would drop their rows, so it refuses
+    with pytest.raises(ValueError, match=r"6 cell file\(s\) in .* do not match the run: .*"
+                                         r"Drift-v0__steady__0 \(it holds 3 of 5 trials\)"):
+        resume_run(run, jobs=1, partial=True)
+    assert _snapshot(run) == before
+    with pytest.warns(RuntimeWarning) as caught:
+        resume_run(run, jobs=1, progress=False)
+    text = " ".join(str(w.message) for w in caught)
+    assert "6 cell file(s) do not match the run" in text
+    assert "Drift-v0__steady__0 (it holds 3 of 5 trials)" in text
+    assert "Drift-v0__steady__1 (it is seed 7, not 1)" in text
+    assert "Drift-v0__random__0 (it is agent 'steady'" in text
+    assert "Drift-v0__random__1 (it ran under another config" in text
+    assert "Drift-v0__ref-best__0 (it records no config hash" in text
+    assert "Drift-v0__eval-baseline (" in text
+    # every row is back, as in the uninterrupted run, and the kept cell was not rewritten
+    assert _without_wall(run / "trials.csv") == _without_wall(whole / "trials.csv")
+    assert (cells / "Drift-v0__ref-best__1.json").read_bytes() == untouched
+    # nothing saved is lost: the rejected files are kept aside
+    assert sorted(p.name for p in (cells / "rejected").iterdir()) == sorted(
+        f"{n}.json" for n in ("Drift-v0__steady__0", "Drift-v0__steady__1",
+                              "Drift-v0__random__0", "Drift-v0__random__1",
+                              "Drift-v0__ref-best__0", "Drift-v0__eval-baseline"))
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["envs"]["Drift-v0"]["agents"]["steady"]["trials"] == {"0": 5, "1": 5}
+
+
+def test_a_cell_records_the_hash_of_what_it_ran(tmp_path):
+    """The hash covers what decides a cell's numbers, not where or when it ran."""
+    from lazyrl.experiments.results import sha256_of
+
+    a = run_experiment(_drift(), out=tmp_path / "a", jobs=1, progress=False)
+    b = run_experiment(_drift(description="other words", last_trials=3), out=tmp_path / "b",
+                       jobs=1, progress=False)
+    c = run_experiment(_drift(agents=(AgentConfig("steady", "steady", {"level": 0.4}),
+                                      AgentConfig("random", "random"))),
+                       out=tmp_path / "c", jobs=1, progress=False)
+    cell = lambda d, n: json.loads((d / "cells" / f"{n}.json").read_text())  # noqa: E731
+    steady, rnd = "Drift-v0__steady__0", "Drift-v0__random__0"
+    assert cell(a, steady)["config_sha256"] == sha256_of(cell(a, steady)["config"])
+    assert cell(a, steady)["config_sha256"] == cell(b, steady)["config_sha256"]
+    assert cell(a, steady)["config_sha256"] != cell(c, steady)["config_sha256"]
+    assert cell(a, rnd)["config_sha256"] == cell(c, rnd)["config_sha256"]
+    assert cell(a, steady)["config_sha256"] != cell(a, "Drift-v0__steady__1")["config_sha256"]
+    assert "platform" not in cell(a, steady)["config"]
+
+
+# -- 3. an edited config.json is refused ------------------------------------------------
+
+
+def test_resume_refuses_an_edited_config_and_fresh_starts_a_new_folder(tmp_path, capsys):
+    run = run_experiment(_drift(), out=tmp_path / "run", jobs=1, progress=False)
+    (run / "cells" / "Drift-v0__random__1.json").unlink()  # as if killed
+    meta = json.loads((run / "config.json").read_text())
+    meta["config"]["trials"] = 7
+    meta["config"]["agents"][0]["params"]["level"] = 0.5
+    (run / "config.json").write_text(json.dumps(meta, indent=2))
+    before = _snapshot(run)
+
+    assert main(["resume", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("lazyrl: error:"), err
+    assert "config.json" in err and "edited" in err
+    assert "trials (5 → 7)" in err and "agents[steady].params.level (0.3 → 0.5)" in err
+    assert "--fresh" in err
+    assert _snapshot(run) == before  # refused: nothing deleted, nothing rewritten
+    with pytest.raises(ValueError, match="edited"):
+        resume_run(run, jobs=1, partial=True)
+    assert _snapshot(run) == before
+
+    fresh = tmp_path / "fresh"
+    assert main(["resume", str(run), "--fresh", "--out", str(fresh), "--quiet"]) == 0
+    assert capsys.readouterr().out.strip() == f"results in {fresh}"
+    _, rows = read_trials(fresh / "trials.csv")
+    assert {r["trial"] for r in rows} == set(range(1, 8)) and len(rows) == 2 * 2 * 7
+    new_meta = json.loads((fresh / "config.json").read_text())
+    assert new_meta["config"]["trials"] == 7 and new_meta["run"]["fresh_from"] == str(run)
+    assert _snapshot(run) == before  # the old folder is left as it was
+    assert main(["resume", str(fresh)]) == 0  # and the new one resumes normally
+    assert "--fresh" in _help(capsys, "resume")
+
+
+def _help(capsys, command: str) -> str:
+    assert main([command, "--help"]) == 0
+    return capsys.readouterr().out
+
+
+def test_resume_options_that_do_not_go_together_are_refused(tmp_path, capsys):
+    run = run_experiment(_drift(trials=2), out=tmp_path / "run", jobs=1, progress=False)
+    assert main(["resume", str(run), "--fresh", "--partial"]) == 2
+    assert "--partial" in capsys.readouterr().err
+    assert main(["resume", str(run), "--out", str(tmp_path / "x")]) == 2
+    assert "--fresh" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
 # -- 5. every file is written atomically, with the umask's modes --------------------------
 
 
@@ -176,7 +297,7 @@ def test_every_file_of_a_run_is_written_atomically_with_the_umask_modes(
         return real(path, write)
 
     monkeypatch.setattr(files, "atomic_write", spy)  # what atomic_write_text calls
-    monkeypatch.setattr(plots, "atomic_write", spy)  # the plots' PNGs
+    monkeypatch.setattr(plots, "atomic_write", spy, raising=False)  # the PNGs
     register_experiment("drift", _drift(), analysis=lambda d: ([], "analysed\n"))
     cfg = _drift(agents=(AgentConfig("steady", "steady", {"level": 0.3}),
                          AgentConfig("bad", "steady", {"fail_at_trial": 2})), seeds=1)
@@ -203,3 +324,60 @@ def test_every_file_of_a_run_is_written_atomically_with_the_umask_modes(
     assert not [p for p in files_made if p.name.endswith(".tmp")]
 
 
+# -- 6. bad files are refused, naming the file -------------------------------------------
+
+
+def test_bad_run_files_are_refused_naming_the_file_and_nothing_is_lost(tmp_path, capsys):
+    run = run_experiment(_drift(trials=2), out=tmp_path / "run", jobs=1, progress=False)
+    good = {name: (run / name).read_bytes() for name in ("config.json", "trials.csv",
+                                                         "summary.json")}
+
+    def refused(command: str, *needles: str) -> None:
+        before = _snapshot(run)
+        assert main([command, str(run)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("lazyrl: error:"), err
+        for needle in needles:
+            assert needle in err, err
+        assert _snapshot(run) == before  # nothing deleted, nothing rewritten
+
+    def restore() -> None:
+        for name, data in good.items():
+            (run / name).write_bytes(data)
+
+    (run / "config.json").write_bytes(good["config.json"][:40])  # cut short
+    refused("plot", "config.json", "not valid JSON")
+    refused("resume", "config.json", "not valid JSON")
+    (run / "config.json").write_bytes(b"\xff\xfe binary")
+    refused("plot", "config.json", "UTF-8")
+    refused("resume", "config.json", "UTF-8")
+    meta = json.loads(good["config.json"])
+    meta["config"]["trials"] = "many"
+    (run / "config.json").write_text(json.dumps(meta))
+    refused("resume", "config.json", "trials")
+    meta = json.loads(good["config.json"])
+    meta["config"]["envs"] = "Drift"
+    (run / "config.json").write_text(json.dumps(meta))
+    refused("plot", "config.json", "envs")
+    restore()
+
+    lines = good["trials.csv"].decode().splitlines()
+    (run / "trials.csv").write_text("\n".join([*lines[:2], lines[2] + ",1,2", *lines[3:]]))
+    refused("plot", "trials.csv", "line 3", "fields")
+    (run / "trials.csv").write_text("\n".join([*lines[:2], lines[2].replace(",0,", ",x,", 1),
+                                               *lines[3:]]))
+    refused("plot", "trials.csv", "line 3")
+    (run / "trials.csv").write_text("\n".join([*lines, lines[1]]))
+    refused("plot", "trials.csv", "repeats")
+    restore()
+    (run / "summary.json").write_text("[1, 2]")
+    refused("plot", "summary.json", "object")
+    restore()
+
+    # a cell file that is not JSON: a warning naming it, the task runs again, the bytes kept
+    cell = run / "cells" / "Drift-v0__steady__0.json"
+    cell.write_bytes(b'{"name": "Drift-v0__ste')
+    with pytest.warns(RuntimeWarning, match=r"Drift-v0__steady__0 \(it is not valid JSON"):
+        resume_run(run, jobs=1, progress=False)
+    assert json.loads(cell.read_text())["name"] == "Drift-v0__steady__0"
+    assert (run / "cells" / "rejected" / cell.name).read_bytes() == b'{"name": "Drift-v0__ste'

@@ -9,6 +9,8 @@ and 95% t-interval over seeds (DOMAINS.md §8.15).
 from __future__ import annotations
 
 import csv
+import hashlib
+import io
 import json
 import math
 import os
@@ -242,10 +244,91 @@ def _clean(value: Any) -> Any:
     return value
 
 
+def json_ready(data: Any) -> Any:
+    """``data`` as plain JSON values: tuples and arrays as lists, NumPy scalars as Python
+    numbers, NaN and inf as None, keys as strings."""
+    return _clean(data)
+
+
 def write_json(path: Path, data: Any) -> Path:
     """Write ``data`` as indented JSON (NaN and inf become ``null``), atomically."""
     atomic_write_text(path, json.dumps(_clean(data), indent=2, allow_nan=False) + "\n")
     return path
+
+
+def canonical_json(data: Any) -> str:
+    """``data`` as canonical JSON: sorted keys, no spaces, tuples as lists, NaN as null.
+
+    Two values that read back from JSON as equal give the same text, so its hash
+    (:func:`sha256_of`) identifies a config whichever file or process it came from.
+    """
+    return json.dumps(_clean(data), sort_keys=True, separators=(",", ":"), allow_nan=False,
+                      ensure_ascii=True)
+
+
+def sha256_of(data: Any) -> str:
+    """The SHA-256 (hex) of :func:`canonical_json` of ``data``."""
+    return hashlib.sha256(canonical_json(data).encode("ascii")).hexdigest()
+
+
+def config_changes(old: Any, new: Any, limit: int = 8) -> list[str]:
+    """The differences between two JSON values, as ``"path (old → new)"`` strings.
+
+    Paths are dotted keys; list items are named by their ``"label"`` (or ``"id"``) when
+    every item has a distinct one — ``agents[kr-q].params.k`` — else by their index. At
+    most ``limit`` entries, then one ``"... and N more"``.
+    """
+    out: list[str] = []
+
+    def short(v: Any) -> str:
+        text = "absent" if v is _ABSENT else json.dumps(_clean(v), ensure_ascii=False)
+        return text if len(text) <= 40 else text[:37] + "..."
+
+    def same(a: Any, b: Any) -> bool:
+        if a is _ABSENT or b is _ABSENT:
+            return a is b
+        return canonical_json(a) == canonical_json(b)
+
+    def walk(a: Any, b: Any, path: str) -> None:
+        if same(a, b):
+            return
+        if isinstance(a, Mapping) and isinstance(b, Mapping):
+            for k in dict.fromkeys([*a, *b]):
+                walk(a.get(k, _ABSENT), b.get(k, _ABSENT), f"{path}.{k}" if path else str(k))
+            return
+        if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+            la, lb = _item_labels(a), _item_labels(b)
+            if la is not None and lb is not None:
+                da, db = dict(zip(la, a, strict=True)), dict(zip(lb, b, strict=True))
+                for k in dict.fromkeys([*la, *lb]):
+                    walk(da.get(k, _ABSENT), db.get(k, _ABSENT), f"{path}[{k}]")
+                return
+            if len(a) == len(b):
+                for i, (x, y) in enumerate(zip(a, b, strict=True)):
+                    walk(x, y, f"{path}[{i}]")
+                return
+        out.append(f"{path or 'the whole value'} ({short(a)} → {short(b)})")
+
+    walk(old, new, "")
+    if len(out) > limit:
+        out = [*out[:limit], f"... and {len(out) - limit} more"]
+    return out
+
+
+_ABSENT: Any = type("_Absent", (), {"__repr__": lambda self: "absent"})()
+
+
+def _item_labels(items: Sequence[Any]) -> list[str] | None:
+    """The ``label`` (else ``id``) of every item, when each has a distinct one."""
+    labels = []
+    for item in items:
+        label = None
+        if isinstance(item, Mapping):
+            label = next((item[k] for k in ("label", "id") if isinstance(item.get(k), str)), None)
+        if label is None:
+            return None
+        labels.append(label)
+    return labels if len(set(labels)) == len(labels) else None
 
 
 def _cell(value: Any) -> str:
@@ -291,18 +374,87 @@ def _parse(column: str, text: str) -> Any:
     return text
 
 
+_INT_COLUMNS = ("seed", "trial", "length", "failure")
+_FLOAT_COLUMNS = ("return", "wall_s")
+
+
+def read_text(path: str | os.PathLike[str], what: str | None = None) -> str:
+    """A run file's text; ``ValueError`` naming the file when it cannot be read as UTF-8."""
+    p = Path(path)
+    try:
+        return p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{p} is not UTF-8 text ({exc.reason} at byte {exc.start}); "
+                         f"it is not a {what or p.name} lazyrl wrote") from None
+    except OSError as exc:
+        raise ValueError(f"{p} cannot be read ({exc.strerror or exc})") from None
+
+
+def read_json(path: str | os.PathLike[str], what: str | None = None) -> Any:
+    """A run file's JSON; ``ValueError`` naming the file and where the JSON breaks."""
+    p = Path(path)
+    try:
+        return json.loads(read_text(p, what))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{p} is not valid JSON ({exc.msg} at line {exc.lineno} column "
+                         f"{exc.colno}); was its write cut short, or was it edited?") from None
+
+
 def read_trials(path: str | os.PathLike[str]) -> tuple[list[str], list[dict[str, Any]]]:
-    """Read ``trials.csv`` back: its columns and one dict per row (numbers parsed)."""
-    with Path(path).open(newline="", encoding="utf-8") as fh:
-        reader = csv.reader(fh)
-        try:
-            columns = next(reader)
-        except StopIteration:
-            raise ValueError(f"{path} is empty; a trials.csv starts with its header") from None
-        missing = [c for c in BASE_COLUMNS if c not in columns]
-        if missing:
-            raise ValueError(f"{path} lacks the column(s) {missing}")
-        rows = [{c: _parse(c, v) for c, v in zip(columns, line, strict=False)} for line in reader]
+    """Read ``trials.csv`` back: its columns and one dict per row (numbers parsed).
+
+    Raises
+    ------
+    ValueError
+        Naming the file and the line when it is not a ``trials.csv`` as the runner writes
+        them: a header without the :data:`BASE_COLUMNS`, a row with more or fewer fields
+        than the header, a seed, trial, length or failure that is not an integer, a return
+        or wall time that is not a number, an empty env or agent, or an
+        (env, agent, seed, trial) that repeats.
+    """
+    p = Path(path)
+    text = read_text(p, "trials.csv")
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        columns = next(reader)
+    except StopIteration:
+        raise ValueError(f"{p} is empty; a trials.csv starts with its header") from None
+    except csv.Error as exc:
+        raise ValueError(f"{p}, line 1: not CSV ({exc})") from None
+    missing = [c for c in BASE_COLUMNS if c not in columns]
+    if missing:
+        raise ValueError(f"{p} lacks the column(s) {missing}")
+    if len(set(columns)) != len(columns):
+        raise ValueError(f"{p} repeats a column in its header")
+    rows: list[dict[str, Any]] = []
+    seen: dict[tuple[Any, ...], int] = {}
+    try:
+        for line in reader:
+            n = reader.line_num
+            if not line:  # a blank line (an editor's trailing newline) holds no trial
+                continue
+            if len(line) != len(columns):
+                raise ValueError(f"{p}, line {n}: {len(line)} fields, the header has "
+                                 f"{len(columns)}")
+            row = {c: _parse(c, v) for c, v in zip(columns, line, strict=True)}
+            for c in ("env", "agent"):
+                if not row[c]:
+                    raise ValueError(f"{p}, line {n}: the {c} is empty")
+            for c in _INT_COLUMNS:
+                if not isinstance(row[c], int):
+                    raise ValueError(f"{p}, line {n}: {c} {line[columns.index(c)]!r} is not "
+                                     "an integer")
+            for c in _FLOAT_COLUMNS:
+                if row[c] is not None and not isinstance(row[c], (int, float)):
+                    raise ValueError(f"{p}, line {n}: {c} {row[c]!r} is not a number")
+            key = (row["env"], row["agent"], row["seed"], row["trial"])
+            if key in seen:
+                raise ValueError(f"{p}, line {n} repeats the trial of line {seen[key]} "
+                                 f"(env {key[0]}, agent {key[1]}, seed {key[2]}, trial {key[3]})")
+            seen[key] = n
+            rows.append(row)
+    except csv.Error as exc:
+        raise ValueError(f"{p}, line {reader.line_num}: not CSV ({exc})") from None
     return columns, rows
 
 
@@ -326,15 +478,49 @@ def load_run(run_dir: str | os.PathLike[str]) -> RunFiles:
         If a run file is missing or unreadable (the message names it).
     """
     path = check_run_dir(run_dir)
-    try:
-        meta = json.loads((path / CONFIG_FILE).read_text(encoding="utf-8"))
-        summary = json.loads((path / SUMMARY_FILE).read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"a run file in {str(path)!r} is not valid JSON ({exc})") from exc
-    if not isinstance(meta, dict) or "config" not in meta:
-        raise ValueError(f"{path / CONFIG_FILE} has no 'config' entry")
+    meta = read_json(path / CONFIG_FILE)
+    check_config_shape(meta, path / CONFIG_FILE)
+    summary = read_json(path / SUMMARY_FILE)
+    if not isinstance(summary, dict):
+        raise ValueError(f"{path / SUMMARY_FILE} must hold a JSON object, got "
+                         f"{type(summary).__name__}")
     columns, rows = read_trials(path / TRIALS_FILE)
     return RunFiles(path, meta["config"], meta.get("run", {}), columns, rows, summary)
+
+
+def check_config_shape(meta: Any, path: Path) -> None:
+    """Check that a ``config.json`` has the entries the plots and the report read.
+
+    This is a check of shape, not a validation of the experiment
+    (:meth:`ExperimentConfig.from_dict` does that, and needs the envs and agents
+    registered): a run folder can be plotted in a process that cannot run it.
+
+    Raises
+    ------
+    ValueError
+        Naming ``path`` and the first entry that is missing or of the wrong kind.
+    """
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path} must hold a JSON object, got {type(meta).__name__}")
+    cfg = meta.get("config")
+    if not isinstance(cfg, dict):
+        raise ValueError(f"{path} has no 'config' entry (the experiment as a JSON object)")
+    if not isinstance(meta.get("run", {}), dict):
+        raise ValueError(f"{path}: its 'run' entry must be a JSON object")
+    if not isinstance(cfg.get("name"), str):
+        raise ValueError(f"{path}: config.name must be a string, got {cfg.get('name')!r}")
+    for key in ("envs", "agents"):
+        items = cfg.get(key)
+        if not isinstance(items, list) or not items:
+            raise ValueError(f"{path}: config.{key} must be a non-empty list, got {items!r}")
+        for i, item in enumerate(items):
+            if not isinstance(item, dict) or not isinstance(item.get("label"), str):
+                raise ValueError(f"{path}: config.{key}[{i}] must be an object with a string "
+                                 f"'label', got {item!r}")
+        if key == "agents":
+            for item in items:
+                if item.get("envs") is not None and not isinstance(item["envs"], list):
+                    raise ValueError(f"{path}: envs of agent {item['label']!r} must be a list")
 
 
 def matrix(

@@ -3,8 +3,24 @@
 DESIGN.md "Experiments and results": the runner runs seeds × agents through joblib (loky
 processes, one BLAS thread each so that results do not depend on ``jobs``), shows a
 progress bar, and writes ``config.json``, ``trials.csv``, ``summary.json`` and PNG plots.
-Cells are named ``{env}__{agent}__{seed}`` (STYLE.md 12). A cell that fails does not
-lose the others: what finished is written and the failures are reported.
+Cells are named ``{env}__{agent}__{seed}``. A cell that fails does not lose the others:
+what finished is written and the failures are reported.
+
+What a run folder may hold, and what is checked when it is read back:
+
+- ``config.json``: the resolved experiment (``"config"``) and how it ran (``"run"``:
+  quick mode, seeds, jobs, version, start time, platform, and ``config_sha256`` with
+  ``config_at_start``, the experiment as the run started). :func:`resume_run` refuses a
+  ``config.json`` whose experiment no longer hashes to ``config_sha256``, naming the
+  changed keys. It names no code: the analysis is the one registered with the
+  experiment's name (:func:`lazyrl.experiments.catalog.get_analysis`).
+- ``cells/<task>.json``: one per finished task, with the task's identity (kind, env,
+  agent label, seed, trials), ``config`` (what decides its numbers, :func:`_cell_config`)
+  and its SHA-256 ``config_sha256``. A resume keeps a cell only when all of these match
+  the run's task and it holds one record per trial; any other cell runs again, with a
+  warning naming it and why, and its file is moved to ``cells/rejected/``.
+- ``trials.csv``, ``summary.json``, ``analysis.md``, ``errors.txt``, PNG plots: written
+  from the cells, atomically (:mod:`lazyrl._files`), with the umask's modes.
 
 Workers are loky processes; each watches the run's process and ends itself within a
 second of its death (:func:`_watch_parent`), and loky's resource trackers, which exit when
@@ -158,7 +174,6 @@ def _watch_parent(parent_pid: int, interval: float = 0.25) -> None:
 
 
 
-
 @contextlib.contextmanager
 def _one_blas_thread() -> Iterator[None]:
     # loky workers get OMP/OPENBLAS/MKL_NUM_THREADS=1 before they start (see _dispatch);
@@ -287,7 +302,7 @@ def load_experiment(name_or_config: str | os.PathLike[str] | ExperimentConfig) -
         path = Path(text)
         if not path.is_file():
             raise ValueError(f"experiment file {text!r} does not exist")
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = res.read_json(path)
         if not isinstance(data, dict):
             raise ValueError(f"experiment file {text!r} must hold a JSON object")
         return _experiment_from(data.get("config", data), path)
@@ -450,52 +465,208 @@ def _dispatch(tasks: list[_Task], jobs: int, progress: bool, desc: str,
 CELLS_DIR = "cells"
 """Sub-folder of a run holding one JSON file per finished task (what :func:`resume_run`
 keeps)."""
+REJECTED_DIR = "rejected"
+"""Sub-folder of :data:`CELLS_DIR` where a resume moves the cell files it does not keep."""
+CELL_FORMAT = 1
+"""Version of the cell files' content; part of every cell's config hash, so a change of
+what a cell holds or means makes older cells run again."""
 
 
 def _cell_path(run_dir: Path, task: _Task) -> Path:
     return run_dir / CELLS_DIR / f"{task.name}.json"
 
 
+def _cell_config(task: _Task) -> dict[str, Any]:
+    """Everything that decides a task's numbers, as JSON: the cell's config.
+
+    A cell (or reference line) depends on its env (registered id and ``gym.make``
+    keyword arguments, its start schedule), the number of trials, the agent (registered
+    name and parameters), the seed and, for a learning cell with evaluation, the
+    evaluation episodes and when they run; an evaluation baseline on the env, the
+    evaluation episodes and the reference controller. Labels, descriptions, platform and
+    provenance are not in it: they change no number (the platform is recorded beside it,
+    :mod:`lazyrl.experiments.provenance`). Its SHA-256 is the cell's ``config_sha256``.
+    """
+    out: dict[str, Any] = {
+        "format": CELL_FORMAT,
+        "kind": task.kind,
+        "env": {"id": task.env_spec.id, "kwargs": task.env_kwargs},
+        "seed": task.seed,
+    }
+    ev = task.evaluation
+    if task.kind == "baseline":
+        assert ev is not None
+        out["evaluation"] = {"starts": ev.starts, "seeds": ev.seeds}
+        out["reference"] = (None if ev.reference is None else
+                            {"agent": ev.reference.agent, "params": ev.reference.params})
+        return res.json_ready(out)
+    assert task.spec is not None
+    out["env"]["start_states"] = task.start_states
+    out["trials"] = task.trials
+    out["agent"] = {"name": task.spec.name, "params": task.params}
+    if task.kind == "cell" and task.eval_every and ev is not None:
+        out["evaluation"] = {"starts": ev.starts, "seeds": ev.seeds,
+                             "every": task.eval_every, "first": task.eval_first}
+    return res.json_ready(out)
+
+
 def _save_cell(run_dir: Path, r: _Result) -> None:
     """Keep a finished task's output (failed tasks are not kept: a resume re-runs them)."""
     if r.error is not None:
         return
-    (run_dir / CELLS_DIR).mkdir(exist_ok=True)
-    res.write_json(_cell_path(run_dir, r.task), {
-        "name": r.task.name, "records": r.records, "events": list(r.events),
-        "baseline": r.baseline, "wall_s": r.wall_s, "platform": r.platform,
+    t = r.task
+    config = _cell_config(t)
+    res.write_json(_cell_path(run_dir, t), {
+        "format": CELL_FORMAT, "name": t.name, "kind": t.kind, "env": t.env_label,
+        "agent": t.label, "seed": t.seed, "trials": None if t.kind == "baseline" else t.trials,
+        "config": config, "config_sha256": res.sha256_of(config),
+        "records": r.records, "events": list(r.events), "baseline": r.baseline,
+        "wall_s": r.wall_s, "platform": r.platform,
     })
 
 
-def _load_cell(run_dir: Path, task: _Task) -> _Result | None:
-    """A finished task's output from its cell file; None when missing or unreadable (an
-    unreadable file is reported and the task runs again, so nothing else is lost)."""
+def _cell_mismatch(data: Any, task: _Task) -> str | None:
+    """Why a cell file's content is not the finished ``task``; None when it is."""
+    if not isinstance(data, dict):
+        return f"it holds a JSON {type(data).__name__}, not an object"
+    if data.get("name") != task.name:
+        return f"it names the task {data.get('name')!r}"
+    if not isinstance(data.get("config_sha256"), str):
+        return ("it records no config hash, as cells written before lazyrl recorded the "
+                "config they ran under do")
+    for key, want in (("kind", task.kind), ("env", task.env_label), ("agent", task.label),
+                      ("seed", task.seed)):
+        if data.get(key) != want:
+            return f"it is {key} {data.get(key)!r}, not {want!r}"
+    expected = _cell_config(task)
+    ran = data.get("config")
+    if not isinstance(ran, dict) or res.sha256_of(ran) != data["config_sha256"] or (
+        data["config_sha256"] != res.sha256_of(expected)
+    ):
+        changes = res.config_changes(ran, expected, limit=4) if isinstance(ran, dict) else []
+        return ("it ran under another config ("
+                + ("; ".join(changes) if changes else "its config_sha256 differs") + ")")
+    records = data.get("records")
+    if not isinstance(records, list) or not all(isinstance(r, dict) for r in records):
+        return "its records are not a list of objects"
+    if task.kind == "baseline":
+        base, ev = data.get("baseline"), task.evaluation
+        assert ev is not None
+        if not isinstance(base, dict) or not isinstance(base.get("r_zero"), (int, float)):
+            return "its baseline has no zero-action return"
+        if base.get("episodes") != ev.episodes:
+            return f"its baseline has {base.get('episodes')!r} episodes, not {ev.episodes}"
+        if ev.reference is not None and not isinstance(base.get("r_ref"), (int, float)):
+            return "its baseline has no reference return"
+    else:
+        if len(records) != task.trials:
+            return f"it holds {len(records)} of {task.trials} trials"
+        numbers = [r.get("trial") for r in records]
+        if numbers != list(range(1, task.trials + 1)):
+            return f"its trials are numbered {numbers[:5]}..., not 1 to {task.trials}"
+        lacking = next((k for r in records for k in ("return", "length") if k not in r), None)
+        if lacking is not None:
+            return f"a record lacks its {lacking!r}"
+    events = data.get("events")
+    if not isinstance(events, list) or not all(isinstance(e, str) for e in events):
+        return "its events are not a list of names"
+    if not isinstance(data.get("wall_s"), (int, float)):
+        return "its wall_s is not a number"
+    plat = data.get("platform")
+    if plat is not None and not isinstance(plat, dict):
+        return "its platform is not an object"
+    return None
+
+
+def _load_cell(run_dir: Path, task: _Task) -> tuple[_Result | None, str | None]:
+    """A finished task's output from its cell file.
+
+    Returns
+    -------
+    (result, None)
+        When the file matches the task (:func:`_cell_mismatch`).
+    (None, None)
+        When there is no file.
+    (None, why)
+        When the file is unreadable or does not match: the task must run again.
+    """
     path = _cell_path(run_dir, task)
     if not path.is_file():
-        return None
+        return None, None
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
-        if not isinstance(data, dict) or data.get("name") != task.name:
-            raise ValueError("it belongs to another task")
-        records = [dict(r) for r in data["records"]]
-        plat = data.get("platform")
-        out = _Result(task, records, tuple(data["events"]), dict(data["baseline"]),
-                      float(data["wall_s"]), platform=dict(plat) if plat else None)
-    except (ValueError, KeyError, TypeError) as exc:
-        import warnings
-
-        warnings.warn(f"cell file {path} is unreadable ({exc}); running {task.name} again",
-                      RuntimeWarning, stacklevel=3)
-        return None
+    except UnicodeDecodeError as exc:
+        return None, f"it is not UTF-8 text ({exc.reason} at byte {exc.start})"
+    except json.JSONDecodeError as exc:
+        return None, f"it is not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})"
+    why = _cell_mismatch(data, task)
+    if why is not None:
+        return None, why
+    records = [dict(r) for r in data["records"]]
     # JSON has no NaN: missing values come back as None, which the files treat alike
-    for rec in out.records:
+    for rec in records:
         for k, v in rec.items():
             if v is None:
                 rec[k] = math.nan
-    return out
+    plat = data.get("platform")
+    return _Result(task, records, tuple(data["events"]), dict(data["baseline"]),
+                   float(data["wall_s"]), platform=dict(plat) if plat else None), None
 
 
-def _out_dir(cfg: ExperimentConfig, out: str | os.PathLike[str] | None) -> Path:
+def _load_cells(run_dir: Path, tasks: Sequence[_Task], *, partial: bool) -> list[_Result]:
+    """The cells a resume keeps.
+
+    A full resume warns once, naming each rejected cell and why, and moves the rejected
+    files to ``cells/rejected/`` (they are about to be replaced), so that nothing saved is
+    lost. A partial resume runs nothing, so it would write ``trials.csv`` without the
+    rejected cells' rows: it refuses (``ValueError``), and writes nothing.
+    """
+    kept: list[_Result] = []
+    rejected: list[tuple[_Task, str]] = []
+    for t in tasks:
+        r, why = _load_cell(run_dir, t)
+        if r is not None:
+            kept.append(r)
+        elif why is not None:
+            rejected.append((t, why))
+    if not rejected:
+        return kept
+    by_reason: dict[str, list[str]] = {}
+    for t, why in rejected:
+        by_reason.setdefault(why, []).append(t.name)
+    parts = []
+    for why, names in by_reason.items():
+        more = f" and {len(names) - 6} more" if len(names) > 6 else ""
+        parts.append(", ".join(names[:6]) + more + f" ({why})")
+    listing = "; ".join(parts)
+    if partial:
+        raise ValueError(
+            f"{len(rejected)} cell file(s) in {run_dir / CELLS_DIR} do not match the run: "
+            f"{listing}. A partial resume would write the run files without them; "
+            "`lazyrl resume` runs them again (keeping the files in "
+            f"{CELLS_DIR}/{REJECTED_DIR}/)")
+    for t, _ in rejected:
+        _set_aside(_cell_path(run_dir, t))
+    warnings.warn(f"{len(rejected)} cell file(s) do not match the run and run again: "
+                  f"{listing}; the files are kept in {CELLS_DIR}/{REJECTED_DIR}/",
+                  RuntimeWarning, stacklevel=3)
+    return kept
+
+
+def _set_aside(path: Path) -> Path:
+    """Move a cell file to ``cells/rejected/`` (never over an earlier rejected file)."""
+    folder = path.parent / REJECTED_DIR
+    folder.mkdir(exist_ok=True)
+    target, k = folder / path.name, 1
+    while target.exists():
+        k += 1
+        target = folder / f"{path.stem}.{k}{path.suffix}"
+    os.replace(path, target)
+    return target
+
+
+def _out_dir(cfg: ExperimentConfig, out: str | os.PathLike[str] | None,
+             base: Path = Path("runs")) -> Path:
     if out is not None:
         path = Path(out)
         if path.exists() and not path.is_dir():
@@ -505,10 +676,10 @@ def _out_dir(cfg: ExperimentConfig, out: str | os.PathLike[str] | None) -> Path:
             raise ValueError(f"out {str(path)!r} already holds a run ({', '.join(taken)})")
         return path
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    path, k = Path("runs") / f"{cfg.name}-{stamp}", 1
+    path, k = base / f"{cfg.name}-{stamp}", 1
     while path.exists():
         k += 1
-        path = Path("runs") / f"{cfg.name}-{stamp}-{k}"
+        path = base / f"{cfg.name}-{stamp}-{k}"
     return path
 
 
@@ -607,6 +778,13 @@ def run_experiment(
         When ``strict`` and a cell failed (after everything that finished is written).
     """
     plan = prepare(name_or_config, out, seeds, trials, jobs, quick)
+    return _start(plan, quick, progress, strict)
+
+
+def _start(plan: Plan, quick: bool, progress: bool | None, strict: bool,
+           extra: dict[str, Any] | None = None) -> Path:
+    """Run a prepared plan into its (new) folder; ``extra`` goes into config.json's
+    ``"run"`` entry."""
     cfg, run_dir, tasks = plan.config, plan.run_dir, list(plan.tasks)
     show = sys.stderr.isatty() if progress is None else progress
     started = _dt.datetime.now().astimezone()
@@ -614,8 +792,9 @@ def run_experiment(
     run_dir.mkdir(parents=True, exist_ok=True)
     from lazyrl import __version__
 
+    resolved = cfg.to_dict()
     meta = {
-        "config": cfg.to_dict(),
+        "config": resolved,
         "run": {
             "quick": bool(quick),
             "quick_means": plan.quick_means,
@@ -624,12 +803,20 @@ def run_experiment(
             "lazyrl": __version__,
             "started": started.isoformat(timespec="seconds"),
             "platform": platform_info(),
+            **_config_record(resolved),
+            **(extra or {}),
         },
     }
     res.write_json(run_dir / res.CONFIG_FILE, meta)
     results = _dispatch(tasks, plan.jobs, show, cfg.name,
                         on_done=lambda r: _save_cell(run_dir, r))
     return _finish(cfg, run_dir, tasks, results, time.perf_counter() - t0, strict)
+
+
+def _config_record(resolved: dict[str, Any]) -> dict[str, Any]:
+    """What ``config.json``'s ``"run"`` entry records of the experiment it started with:
+    a resume compares the ``"config"`` entry against it (:func:`_check_not_edited`)."""
+    return {"config_sha256": res.sha256_of(resolved), "config_at_start": resolved}
 
 
 def _finish(cfg: ExperimentConfig, run_dir: Path, tasks: list[_Task], results: list[_Result],
@@ -639,8 +826,6 @@ def _finish(cfg: ExperimentConfig, run_dir: Path, tasks: list[_Task], results: l
         err = RunFailedError(run_dir, failures)
         if strict:
             raise err
-        import warnings
-
         warnings.warn(str(err), RuntimeWarning, stacklevel=3)
     return run_dir
 
@@ -652,44 +837,87 @@ def resume_run(
     progress: bool | None = None,
     strict: bool = True,
     partial: bool = False,
+    fresh: bool = False,
+    out: str | os.PathLike[str] | None = None,
 ) -> Path:
     """Finish an interrupted or partly failed run in its own folder.
 
     The run's ``config.json`` fixes the experiment; every task whose cell file
-    (``cells/<task>.json``, written as each task finishes) is present is kept, the others
-    run, and the run files are rewritten from all of them. Each task seeds itself, so on the
-    platform the kept cells ran on the result equals an uninterrupted run's (``trials.csv``
-    identical apart from ``wall_s``); elsewhere the new cells may differ in detail
-    (:mod:`lazyrl.experiments.provenance`), a ``RuntimeWarning`` says so and
+    (``cells/<task>.json``, written as each task finishes) matches the task is kept, the
+    others run, and the run files are rewritten from all of them. Each task seeds itself,
+    so on the platform the kept cells ran on the result equals an uninterrupted run's
+    (``trials.csv`` identical apart from ``wall_s``); elsewhere the new cells may differ in
+    detail (:mod:`lazyrl.experiments.provenance`), a ``RuntimeWarning`` says so and
     ``summary.json`` lists each platform's cells under ``"platforms"``.
+
+    A cell is kept only when it is the task's (name, kind, env, agent label, seed), ran
+    under the task's config (its ``config_sha256``, :func:`_cell_config`) and holds one
+    record per trial; any other cell — cut short, edited, or written before cells recorded
+    their config hash — runs again, one ``RuntimeWarning`` names each and why, and its
+    file is moved to ``cells/rejected/``.
+
+    A ``config.json`` edited since the run started (its experiment no longer has the
+    recorded ``config_sha256``) is refused, naming the changed keys: the kept cells would
+    silently belong to another experiment. ``fresh`` starts the experiment as the edited
+    file has it in a new folder instead, and leaves this one as it is.
 
     With ``partial``, nothing runs: the run files are written from the finished cells
     alone, ``summary.json`` lists the tasks still missing under ``"missing"``, and the run
-    stays resumable (a run that takes several sessions can be read between them).
+    stays resumable (a run that takes several sessions can be read between them). A
+    partial resume refuses a run with a cell file that does not match (the run files
+    would silently lack its rows).
+
+    Parameters
+    ----------
+    run_dir : path
+        The run folder.
+    jobs : int, optional
+        Parallel worker processes (default: the CPU count).
+    progress : bool, optional
+        Show a progress bar; default only when stderr is a terminal.
+    strict : bool
+        Raise :class:`RunFailedError` when a task failed again (else only warn).
+    partial : bool
+        Run nothing; write the run files from the finished cells.
+    fresh : bool
+        Start the experiment of ``config.json`` afresh in a new folder.
+    out : path, optional
+        With ``fresh``: the new folder (default ``<name>-<timestamp>`` beside ``run_dir``).
+
+    Returns
+    -------
+    Path
+        The run folder (with ``fresh``, the new one).
 
     Raises
     ------
     ValueError
-        If ``run_dir`` has no readable ``config.json`` or its experiment no longer
-        validates (the message names it); nothing is written then.
+        If ``run_dir`` has no readable ``config.json``, its experiment no longer validates,
+        or it was edited since the run started (the message names the file and what is
+        wrong); nothing is written then. Also for ``partial`` with ``fresh``, ``out``
+        without ``fresh``, and a ``partial`` resume of a run whose cells do not all match.
     RunFailedError
         When ``strict`` and a task failed again.
     """
+    if partial and fresh:
+        raise ValueError("a resume is either partial (run nothing) or fresh (run everything "
+                         "anew), not both")
+    if out is not None and not fresh:
+        raise ValueError("out is the folder of a fresh start; give fresh=True (--fresh) too")
     path = Path(run_dir)
-    cfg_file = path / res.CONFIG_FILE
-    if not cfg_file.is_file():
-        raise ValueError(f"{str(path)!r} holds no run to resume (no {res.CONFIG_FILE})")
-    try:
-        meta = json.loads(cfg_file.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{cfg_file} is not valid JSON ({exc})") from exc
-    if not isinstance(meta, dict) or "config" not in meta:
-        raise ValueError(f"{cfg_file} has no 'config' entry")
-    cfg = _experiment_from(meta["config"], cfg_file)
+    cfg_file, meta, cfg = _read_run_config(path)
     n_jobs = _check_jobs(jobs)
+    if fresh:
+        run = meta.get("run", {})
+        quick = bool(run.get("quick"))
+        where = _out_dir(cfg, out, base=path.parent) if out is None else out
+        plan = prepare(cfg, out=where, jobs=n_jobs)
+        plan = replace(plan, quick_means=run.get("quick_means") if quick else None)
+        return _start(plan, quick, progress, strict, extra={"fresh_from": str(path)})
+    _check_not_edited(cfg_file, meta, cfg, path)
     specs = {str(e.label): _preflight_env(e) for e in cfg.envs}
     tasks = _tasks(cfg, specs)
-    kept = [c for c in (_load_cell(path, t) for t in tasks) if c is not None]
+    kept = _load_cells(path, tasks, partial=partial)
     have = {r.task.name for r in kept}
     todo = [t for t in tasks if t.name not in have]
     show = sys.stderr.isatty() if progress is None else progress
@@ -701,14 +929,14 @@ def resume_run(
         return path
     here = platform_info()
     run = meta.setdefault("run", {})
+    if "config_sha256" not in run:  # a run from before the record: edits are seen from now on
+        run.update(_config_record(cfg.to_dict()))
     run.setdefault("resumed", []).append({
         "at": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
         "kept": len(kept), "ran": len(todo), "jobs": n_jobs, "platform": here,
     })
     other = [c.task.name for c in kept if c.platform != here]
     if other and todo:
-        import warnings
-
         warnings.warn(
             f"{len(other)} of the {len(kept)} kept cells ran on another platform or an "
             f"unrecorded one (e.g. {other[0]}); the new cells' numbers may differ in detail "
@@ -718,6 +946,50 @@ def resume_run(
     results = kept + (_dispatch(todo, n_jobs, show, cfg.name,
                                 on_done=lambda r: _save_cell(path, r)) if todo else [])
     return _finish(cfg, path, tasks, results, time.perf_counter() - t0, strict)
+
+
+def _read_run_config(path: Path) -> tuple[Path, dict[str, Any], ExperimentConfig]:
+    """A run folder's ``config.json``: its path, its content and its experiment.
+
+    Raises
+    ------
+    ValueError
+        Naming the file: missing, not UTF-8, not JSON, without a ``"config"`` object, or
+        an experiment that does not validate.
+    """
+    cfg_file = path / res.CONFIG_FILE
+    if not cfg_file.is_file():
+        raise ValueError(f"{str(path)!r} holds no run to resume (no {res.CONFIG_FILE})")
+    meta = res.read_json(cfg_file)
+    res.check_config_shape(meta, cfg_file)
+    cfg = _experiment_from(meta["config"], cfg_file)
+    return cfg_file, meta, cfg
+
+
+def _check_not_edited(cfg_file: Path, meta: dict[str, Any], cfg: ExperimentConfig,
+                      run_dir: Path) -> None:
+    """Refuse a ``config.json`` whose experiment is not the one its run started with.
+
+    The record is ``config_sha256`` (of the canonical JSON of the resolved experiment)
+    and ``config_at_start`` in the ``"run"`` entry; a run from before the record cannot
+    be checked here, and its cells (which carry no config hash either) all run again.
+    """
+    run = meta.get("run", {})
+    recorded = run.get("config_sha256")
+    if recorded is None:
+        return
+    now = cfg.to_dict()
+    if res.sha256_of(now) == recorded:
+        return
+    start = run.get("config_at_start")
+    changes = (res.config_changes(start, now)
+               if isinstance(start, dict) and res.sha256_of(start) == recorded else [])
+    what = "; ".join(changes) if changes else (
+        "its experiment no longer has the config_sha256 recorded when the run started")
+    raise ValueError(
+        f"{cfg_file} was edited after the run started: {what}. A resume keeps cells only "
+        "under the config they ran with: undo the edit, or start the edited experiment in "
+        f"a new folder with `lazyrl resume {run_dir} --fresh`")
 
 
 def _write_results(
@@ -811,7 +1083,8 @@ def reanalyze(run_dir: str | os.PathLike[str]) -> Path | None:
     Raises
     ------
     ValueError
-        If ``run_dir`` is not a readable run folder (the message names the missing file).
+        If ``run_dir`` is not a readable run folder (the message names the file and what is
+        wrong with it), or the analysis fails on its files.
     """
     run = res.load_run(run_dir)
     notice = legacy_analysis_notice(run.config, str(run.path / res.CONFIG_FILE))
