@@ -27,7 +27,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
-__all__ = ["STALE_AFTER_S", "atomic_write", "atomic_write_text", "default_file_mode"]
+__all__ = [
+    "STALE_AFTER_S",
+    "atomic_write",
+    "atomic_write_text",
+    "default_file_mode",
+    "pid_alive",
+    "remove_stale_temporaries",
+]
 
 STALE_AFTER_S = 24 * 3600.0
 """A temporary from another host is removed once it is this old (its writer's liveness cannot
@@ -52,7 +59,8 @@ def _tmp_prefix(path: Path) -> str:
     return f".{path.name}."
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` runs on this host (another user's counts as running)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -84,7 +92,7 @@ def remove_stale_temporaries(path: Path) -> list[Path]:
         owner = name[len(prefix) : -len(_TMP_SUFFIX)].split(".")
         stale = False
         if len(owner) == 3 and owner[0] == host and owner[1].isdigit():
-            stale = not _pid_alive(int(owner[1]))
+            stale = not pid_alive(int(owner[1]))
         else:
             with contextlib.suppress(OSError):
                 stale = now - entry.stat().st_mtime > STALE_AFTER_S

@@ -47,7 +47,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from lazyrl._files import atomic_write_text
+from lazyrl._files import atomic_write_text, pid_alive
 from lazyrl.agents.registry import AgentSpec, _check_params, agent_spec, make_agent, register_agent
 from lazyrl.experiments import results as res
 from lazyrl.experiments.catalog import get_analysis, legacy_analysis_notice
@@ -123,16 +123,6 @@ ORPHAN_EXIT_CODE = 70
 """A worker's exit status when it ends itself because the run's process is gone."""
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # alive, another user's
-        return True
-    return True
-
-
 def _watch_parent(parent_pid: int, interval: float = 0.25) -> None:
     """Make this worker process end itself within ``interval`` of ``parent_pid``'s death.
 
@@ -163,7 +153,7 @@ def _watch_parent(parent_pid: int, interval: float = 0.25) -> None:
     direct = os.getppid() == parent_pid
 
     def gone() -> bool:
-        return os.getppid() != parent_pid if direct else not _pid_alive(parent_pid)
+        return os.getppid() != parent_pid if direct else not pid_alive(parent_pid)
 
     def watch() -> None:
         while not gone():
