@@ -86,7 +86,7 @@ def test_learn_rejects_bad_trial_counts(bad):
 def test_predict_validates_observations():
     env = _pendulum()
     agent = _CountingAgent(env)
-    with pytest.raises(ValueError, match="observation must have 3"):
+    with pytest.raises(ValueError, match=r"observation must have shape \(3,\)"):
         agent.predict([0.0, 1.0])
     with pytest.raises(ValueError, match="finite"):
         agent.predict([0.0, np.nan, 1.0])

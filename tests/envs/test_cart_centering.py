@@ -157,7 +157,7 @@ def test_bad_actions_raise_and_out_of_box_actions_clip() -> None:
     env = gym.make(IDS[1]).unwrapped
     env.reset(seed=0)
     for bad in ([np.nan], [np.inf], [0.1, 0.2], "fast"):
-        with pytest.raises(ValueError, match="action"):
+        with pytest.raises((TypeError, ValueError), match="action"):
             env.step(bad)
     env.reset(options={"state": (0.5, 0.0)})
     clipped = env.step([7.0])

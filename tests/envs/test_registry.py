@@ -69,3 +69,59 @@ def test_lazyenv_contract(env_id):
     frame.reset(seed=0)
     image = frame.render()
     assert image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8
+
+
+def _terminate(env: LazyEnv) -> None:
+    """Drive ``env`` (unwrapped: no time limit) into a terminating step: full action."""
+    for _ in range(5000):
+        if env.step(env.action_space.high)[2]:
+            return
+    raise AssertionError(f"{type(env).__name__} never terminated under its largest action")
+
+
+@pytest.mark.parametrize("env_id", lazyrl.ENV_IDS)
+def test_step_before_reset_and_after_termination_raises(env_id):
+    """A step from no state or from past a failure is refused, as by Gymnasium's own envs
+    (tailgating used to go on behind the collision: gap -2.53 m)."""
+    env = gym.make(env_id).unwrapped
+    with pytest.raises(RuntimeError, match=r"call reset\(\) before step\(\)"):
+        env.step(env.action_space.high)
+    env.reset(seed=0)
+    _terminate(env)
+    with pytest.raises(RuntimeError, match=r"call reset\(\) before step\(\)"):
+        env.step(env.action_space.high)
+    env.reset()  # a new episode steps again
+    env.step(env.action_space.high)
+    # a refused action does not end the episode
+    with pytest.raises(ValueError):
+        env.step(np.full(env.action_space.shape, np.nan))
+    env.step(env.action_space.low)
+
+
+@pytest.mark.parametrize("env_id", lazyrl.ENV_IDS)
+def test_envs_take_the_actions_gymnasium_users_pass(env_id):
+    """``(act_dim,)`` of any real dtype, as a list or array, and a single number when the
+    action space is one-dimensional; nothing that needs guessing."""
+    env = gym.make(env_id).unwrapped
+    high = env.action_space.high.astype(np.float64)
+    good = [high, high.astype(np.float32), list(high), np.zeros(env.action_space.shape, int)]
+    if high.size == 1:
+        good += [float(high[0]), np.float32(high[0]), np.float64(0.0), 0]
+    for action in good:
+        env.reset(seed=1)
+        first = env.step(action)[0]
+        env.reset(seed=1)
+        np.testing.assert_array_equal(first, env.step(np.asarray(action, float).reshape(-1))[0])
+    env.reset(seed=1)
+    refused = [
+        (high[None, :], ValueError),  # (1, act_dim): a batch is not an action
+        (np.append(high, 0.0), ValueError),
+        (np.zeros(high.shape, bool), TypeError),
+        (high.astype(complex), TypeError),
+        (["0.0"] * high.size, TypeError),
+        ("fast", TypeError),
+        (None, TypeError),
+    ]
+    for action, error in refused:
+        with pytest.raises(error, match="action"):
+            env.step(action)

@@ -12,7 +12,11 @@ agents, the DPN structures and the runner rely on:
   the episode (``terminated`` is true exactly when one of them is);
 * actions are validated (NaN/inf or a wrong shape raise ``ValueError``) and clipped
   into the action box;
-* ``reset(options={"state": ...})`` sets the start state.
+* ``reset(options={"state": ...})`` sets the start state;
+* ``step`` before the first ``reset``, or after a step that terminated the episode, raises
+  ``RuntimeError`` (:meth:`LazyEnv._check_running`): the state it would step from is
+  undefined or lies past a failure, and a silently continued episode (a car behind a
+  collision, say) yields numbers that mean nothing.
 """
 
 from __future__ import annotations
@@ -47,6 +51,9 @@ class LazyEnv(gym.Env[np.ndarray, np.ndarray]):
     _scale_bounds: tuple[FloatArray, FloatArray]
     """Set by each domain's ``__init__``: finite ``(low, high)`` over the observation."""
 
+    _running: bool = False
+    """Whether an episode is under way: set by ``reset``, cleared by a terminating step."""
+
     @property
     def scale_bounds(self) -> tuple[FloatArray, FloatArray]:
         """Finite ``(low, high)`` over the observation used to scale ψ (DESIGN.md).
@@ -59,8 +66,21 @@ class LazyEnv(gym.Env[np.ndarray, np.ndarray]):
 
     # -- helpers for subclasses -------------------------------------------------
 
+    def _check_running(self) -> None:
+        """Raise ``RuntimeError`` unless an episode is under way (the top of every ``step``).
+
+        Subclasses set ``self._running = True`` in ``reset`` and ``self._running = not
+        terminated`` at the end of ``step``.
+        """
+        if not self._running:
+            raise RuntimeError(
+                f"{type(self).__name__}: call reset() before step() (and after a terminated "
+                "episode)"
+            )
+
     def _clip_action(self, action: Any) -> FloatArray:
-        """Validate and clip an action into the action box (DOMAINS.md §8.16)."""
+        """Validate and clip an action into the action box (shape ``(act_dim,)``, or one
+        number for a one-dimensional box; :func:`lazyrl._validation.clip_action`)."""
         low = self.action_space.low.astype(np.float64)
         high = self.action_space.high.astype(np.float64)
         return clip_action(action, low, high)

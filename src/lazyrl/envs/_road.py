@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lazyrl._validation import positive_float, positive_range
+from lazyrl._validation import check_bool, check_positive, check_range
 from lazyrl.types import FloatArray
 
 STRAIGHT_LENGTH = (100.0, 300.0)  # length of a straight ~ U[100, 300] [m]
@@ -53,11 +53,11 @@ class Road:
         clothoid_length: float = CLOTHOID_LENGTH,
     ) -> None:
         self.rng = np.random.default_rng(rng)
-        self.curved = bool(curved)
-        self.straight_length = positive_range(straight_length, "straight_length")
-        self.arc_length = positive_range(arc_length, "arc_length")
-        self.radius = positive_range(radius, "radius")
-        self.clothoid_length = positive_float(clothoid_length, "clothoid_length")
+        self.curved = check_bool(curved, "curved")
+        self.straight_length = check_range(straight_length, "straight_length")
+        self.arc_length = check_range(arc_length, "arc_length")
+        self.radius = check_range(radius, "radius")
+        self.clothoid_length = check_positive(clothoid_length, "clothoid_length")
         self._knots_s: list[float] = [0.0]
         self._knots_kappa: list[float] = [0.0]
         self._next_is_straight = True

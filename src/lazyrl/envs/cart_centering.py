@@ -21,7 +21,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from lazyrl._validation import discount_factor, one_of, positive_float
+from lazyrl._validation import check_choice, check_discount, check_positive, check_real
 from lazyrl.agents.reference import ReferenceAgent
 from lazyrl.envs._base import LazyEnv
 from lazyrl.envs._control import discrete_lqr, unwrapped_env  # discrete_lqr: also public here
@@ -48,7 +48,7 @@ def zoh_matrices(dt: float) -> tuple[FloatArray, FloatArray]:
     B_d : (2, 1) array
         ``[[Δt²/2], [Δt]]``.
     """
-    dt = positive_float(dt, "dt")
+    dt = check_positive(dt, "dt")
     augmented = np.zeros((3, 3))
     augmented[0, 1] = 1.0  # dx/dt = v
     augmented[1, 2] = 1.0  # dv/dt = a
@@ -239,17 +239,16 @@ class CartCenteringEnv(LazyEnv):
         start_p_max: float = 1.5,
         render_mode: str | None = None,
     ) -> None:
-        self.dt = positive_float(dt, "dt")  # control interval Δt [s]
-        self.p_max = positive_float(p_max, "p_max")  # world: |x| ≤ p_max [m]
-        self.v_max = positive_float(v_max, "v_max")  # world: |v| ≤ v_max [m/s]
-        self.a_max = positive_float(a_max, "a_max")  # action box: |a| ≤ a_max [m/s²]
+        self.dt = check_positive(dt, "dt")  # control interval Δt [s]
+        self.p_max = check_positive(p_max, "p_max")  # world: |x| ≤ p_max [m]
+        self.v_max = check_positive(v_max, "v_max")  # world: |v| ≤ v_max [m/s]
+        self.a_max = check_positive(a_max, "a_max")  # action box: |a| ≤ a_max [m/s²]
         # added once when the cart leaves [reward]
-        self.exit_penalty = positive_float(exit_penalty, "exit_penalty", allow_zero=True)
-        self.start_p_max = float(start_p_max)  # x₀ ~ U[−start_p_max, start_p_max] [m]
-        if not (0.0 <= self.start_p_max <= self.p_max):
-            raise ValueError(f"start_p_max must lie in [0, p_max={p_max}], got {start_p_max!r}")
+        self.exit_penalty = check_positive(exit_penalty, "exit_penalty", allow_zero=True)
+        # x₀ ~ U[−start_p_max, start_p_max] [m]
+        self.start_p_max = check_real(start_p_max, "start_p_max", low=0.0, high=self.p_max)
         modes = (None, *self.metadata["render_modes"])
-        self.render_mode = one_of(render_mode, "render_mode", modes)
+        self.render_mode = check_choice(render_mode, "render_mode", modes)
 
         self.bounds: FloatArray = np.array([self.p_max, self.v_max])
         reach = np.array(
@@ -265,7 +264,6 @@ class CartCenteringEnv(LazyEnv):
         )
         self._scale_bounds = (-self.bounds.copy(), self.bounds.copy())
         self.state: FloatArray | None = None
-        self._terminated = False
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -281,19 +279,19 @@ class CartCenteringEnv(LazyEnv):
                 f"|x| ≤ {self.p_max}, |v| ≤ {self.v_max}"
             )
         self.state = start
-        self._terminated = False
+        self._running = True
         return self.state.astype(np.float32), self._events_info(out_of_world=False)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Apply the (clipped) acceleration for Δt; see the class docstring."""
-        if self.state is None or self._terminated:
-            raise RuntimeError("call reset() before step() (and after a terminated episode)")
+        self._check_running()
+        assert self.state is not None  # set by every reset, which _check_running requires
         a = self._clip_action(action)
         next_state = transition(self.state, a, self.dt)
         r = float(reward(self.state, a, next_state, self.bounds, self.dt, self.exit_penalty))
         out = bool(terminal(next_state, self.bounds))
         self.state = next_state
-        self._terminated = out
+        self._running = not out
         return next_state.astype(np.float32), r, out, False, self._events_info(out_of_world=out)
 
     def render(self) -> np.ndarray | None:
@@ -431,7 +429,7 @@ class CartCenteringLQR(ReferenceAgent):
     def __init__(self, env: gym.Env, seed: int | None = None, gamma: float = 1.0) -> None:
         super().__init__(env, seed)
         base = unwrapped_env(env, CartCenteringEnv, "CartCenteringLQR", "cart-centering env")
-        self.gamma = discount_factor(gamma)
+        self.gamma = check_discount(gamma)
         self.dt = base.dt
         A, B = zoh_matrices(base.dt)
         self.K_, self.P_ = discrete_lqr(A, B, np.diag([1.0, 0.0]), np.eye(1), self.gamma)

@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from lazyrl._validation import discount_factor, one_of, positive_float
+from lazyrl._validation import check_choice, check_discount, check_positive
 from lazyrl.agents.reference import ReferenceAgent
 from lazyrl.envs._base import LazyEnv
 from lazyrl.envs._control import discrete_lqr, unwrapped_env
@@ -288,24 +288,24 @@ class ContinuousCartPoleEnv(LazyEnv):
         start_noise: float = 0.05,
         render_mode: str | None = None,
     ) -> None:
-        self.gravity = positive_float(gravity, "gravity")  # g [m/s²]
-        self.masscart = positive_float(masscart, "masscart")  # m_c [kg]
-        self.masspole = positive_float(masspole, "masspole")  # m_p [kg]
-        self.length = positive_float(length, "length")  # l [m], half the pole length
-        self.force_max = positive_float(force_max, "force_max")  # |F| ≤ force_max [N]
-        self.tau = positive_float(tau, "tau")  # Euler step = decision step [s]
-        self.x_threshold = positive_float(x_threshold, "x_threshold")  # |x| > this fails [m]
-        self.theta_threshold = positive_float(theta_threshold, "theta_threshold")  # [rad]
+        self.gravity = check_positive(gravity, "gravity")  # g [m/s²]
+        self.masscart = check_positive(masscart, "masscart")  # m_c [kg]
+        self.masspole = check_positive(masspole, "masspole")  # m_p [kg]
+        self.length = check_positive(length, "length")  # l [m], half the pole length
+        self.force_max = check_positive(force_max, "force_max")  # |F| ≤ force_max [N]
+        self.tau = check_positive(tau, "tau")  # Euler step = decision step [s]
+        self.x_threshold = check_positive(x_threshold, "x_threshold")  # |x| > this fails [m]
+        self.theta_threshold = check_positive(theta_threshold, "theta_threshold")  # [rad]
         # added on the failing step
-        self.failure_penalty = positive_float(failure_penalty, "failure_penalty", allow_zero=True)
+        self.failure_penalty = check_positive(failure_penalty, "failure_penalty", allow_zero=True)
         weights = np.asarray(cost_weights, dtype=np.float64)
         if weights.shape != (5,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
             raise ValueError(f"cost_weights must be 5 finite values ≥ 0, got {cost_weights!r}")
         self.cost_weights: FloatArray = weights  # on x², ẋ², θ², θ̇², (F/force_max)²
         # every coordinate ~ U(±start_noise) at reset
-        self.start_noise = positive_float(start_noise, "start_noise", allow_zero=True)
+        self.start_noise = check_positive(start_noise, "start_noise", allow_zero=True)
         modes = (None, *self.metadata["render_modes"])
-        self.render_mode = one_of(render_mode, "render_mode", modes)
+        self.render_mode = check_choice(render_mode, "render_mode", modes)
 
         vx_cap, omega_cap = self.VELOCITY_CAPS
         obs_high = np.array(
@@ -328,7 +328,6 @@ class ContinuousCartPoleEnv(LazyEnv):
         scale = np.array([self.x_threshold, 3.0, self.theta_threshold, 3.5])
         self._scale_bounds = (-scale, scale.copy())
         self.state: FloatArray | None = None
-        self._terminated = False
         self.balance_steps = 0
 
     @property
@@ -362,14 +361,14 @@ class ContinuousCartPoleEnv(LazyEnv):
                     f"(scale_bounds) ±{high.tolist()}"
                 )
         self.state = np.asarray(start, dtype=np.float64)
-        self._terminated = False
+        self._running = True
         self.balance_steps = 0
         return self.state.astype(np.float32), self._info(False, False)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Apply the (clipped) force for one Euler step; see the class docstring."""
-        if self.state is None or self._terminated:
-            raise RuntimeError("call reset() before step() (and after a terminated episode)")
+        self._check_running()
+        assert self.state is not None  # set by every reset, which _check_running requires
         force = self._clip_action(action)
         next_state = transition(self.state, force, **self.physics())
         r = float(
@@ -387,11 +386,12 @@ class ContinuousCartPoleEnv(LazyEnv):
         out = bool(abs(next_state[0]) > self.x_threshold)
         down = bool(abs(next_state[2]) > self.theta_threshold)
         self.state = next_state
-        self._terminated = out or down
-        if not self._terminated:
+        terminated = out or down
+        self._running = not terminated
+        if not terminated:
             self.balance_steps += 1
         info = self._info(out, down)
-        return next_state.astype(np.float32), r, self._terminated, False, info
+        return next_state.astype(np.float32), r, terminated, False, info
 
     def _info(self, out: bool, down: bool) -> dict[str, Any]:
         info: dict[str, Any] = self._events_info(out_of_world=out, pole_down=down)
@@ -455,7 +455,7 @@ class CartPoleLQR(ReferenceAgent):
     def __init__(self, env: gym.Env, seed: int | None = None, gamma: float = 1.0) -> None:
         super().__init__(env, seed)
         base = unwrapped_env(env, ContinuousCartPoleEnv, "CartPoleLQR")
-        self.gamma = discount_factor(gamma)
+        self.gamma = check_discount(gamma)
         A, B = linearize(**base.physics())
         w = base.cost_weights
         Q = np.diag(w[:4])

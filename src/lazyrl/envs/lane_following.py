@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lazyrl._validation import discount_factor, one_of, positive_float, positive_range
+from lazyrl._validation import check_bool, check_choice, check_discount, check_positive, check_range
 from lazyrl.agents.reference import ReferenceAgent
 from lazyrl.envs._base import LazyEnv
 from lazyrl.envs._control import discrete_lqr, unwrapped_env
@@ -256,43 +256,44 @@ class LaneFollowingEnv(LazyEnv):
         start_s_range: float = 1000.0,
     ) -> None:
         modes = (None, *self.metadata["render_modes"])
-        self.render_mode = one_of(render_mode, "render_mode", modes)
-        one_of(road, "road", ("random", "straight"))
-        self.dt = positive_float(dt, "dt")  # decision and Euler step [s]
-        self.speed = positive_float(speed, "speed")  # constant forward speed v [m/s]
-        self.wheelbase = positive_float(wheelbase, "wheelbase")  # L [m]
-        self.u_max = positive_float(u_max, "u_max")  # steering bound [rad]
-        self.lane_width = positive_float(lane_width, "lane_width")  # W [m], US Interstate 12 ft
+        self.render_mode = check_choice(render_mode, "render_mode", modes)
+        check_choice(road, "road", ("random", "straight"))
+        self.dt = check_positive(dt, "dt")  # decision and Euler step [s]
+        self.speed = check_positive(speed, "speed")  # constant forward speed v [m/s]
+        self.wheelbase = check_positive(wheelbase, "wheelbase")  # L [m]
+        self.u_max = check_positive(u_max, "u_max")  # steering bound [rad]
+        self.lane_width = check_positive(lane_width, "lane_width")  # W [m], US Interstate 12 ft
         self.lane_half_width = self.lane_width / 2  # departure threshold on |e_y| [m]
-        self.steering_lag = bool(steering_lag)  # first-order steering actuator on/off
-        self.tau_delta = positive_float(tau_delta, "tau_delta")  # steering time constant [s]
-        self.noise = bool(noise)  # process noise on/off
+        # first-order steering actuator on/off
+        self.steering_lag = check_bool(steering_lag, "steering_lag")
+        self.tau_delta = check_positive(tau_delta, "tau_delta")  # steering time constant [s]
+        self.noise = check_bool(noise, "noise")  # process noise on/off
         # process-noise stds [m/step], [rad/step]
-        self.noise_e_y = positive_float(noise_e_y, "noise_e_y", allow_zero=True)
-        self.noise_e_psi = positive_float(noise_e_psi, "noise_e_psi", allow_zero=True)
+        self.noise_e_y = check_positive(noise_e_y, "noise_e_y", allow_zero=True)
+        self.noise_e_psi = check_positive(noise_e_psi, "noise_e_psi", allow_zero=True)
         # std of the sensor noise on the observed e_y [m]; §3.2 suggests 0.05 when on
-        self.measurement_noise = positive_float(
+        self.measurement_noise = check_positive(
             measurement_noise, "measurement_noise", allow_zero=True
         )
         # weight on (u/u_max)² in the reward
-        self.control_weight = positive_float(control_weight, "control_weight", allow_zero=True)
-        self.departure_penalty = positive_float(
+        self.control_weight = check_positive(control_weight, "control_weight", allow_zero=True)
+        self.departure_penalty = check_positive(
             departure_penalty, "departure_penalty", allow_zero=True
         )
         # κ_ahead is read at s + v·preview_time [s]
-        self.preview_time = positive_float(preview_time, "preview_time", allow_zero=True)
+        self.preview_time = check_positive(preview_time, "preview_time", allow_zero=True)
         self.road = road
         self._road_args: dict[str, Any] = {
             "curved": road == "random",
-            "straight_length": positive_range(straight_length, "straight_length"),
-            "arc_length": positive_range(arc_length, "arc_length"),
-            "radius": positive_range(radius, "radius"),
-            "clothoid_length": positive_float(clothoid_length, "clothoid_length"),
+            "straight_length": check_range(straight_length, "straight_length"),
+            "arc_length": check_range(arc_length, "arc_length"),
+            "radius": check_range(radius, "radius"),
+            "clothoid_length": check_positive(clothoid_length, "clothoid_length"),
         }
         # half-widths of the uniform start draws of e_y [m], e_ψ [rad], and the range of s [m]
-        self.start_e_y = positive_float(start_e_y, "start_e_y", allow_zero=True)
-        self.start_e_psi = positive_float(start_e_psi, "start_e_psi", allow_zero=True)
-        self.start_s_range = positive_float(start_s_range, "start_s_range", allow_zero=True)
+        self.start_e_y = check_positive(start_e_y, "start_e_y", allow_zero=True)
+        self.start_e_psi = check_positive(start_e_psi, "start_e_psi", allow_zero=True)
+        self.start_s_range = check_positive(start_s_range, "start_s_range", allow_zero=True)
         if self.start_e_y > self.lane_half_width:
             raise ValueError(
                 f"start_e_y {start_e_y} lies outside the lane (half width {self.lane_half_width})"
@@ -357,9 +358,11 @@ class LaneFollowingEnv(LazyEnv):
                 x[2] = given[4]
         self._x = x
         self._last_u = 0.0
+        self._running = True
         return self._obs(), {**self._events_info(), **self._diagnostics()}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        self._check_running()
         u = self._clip_action(action)
         kappa = self._road.curvature(self._s)
         tau = self.tau_delta if self.steering_lag else None
@@ -374,6 +377,7 @@ class LaneFollowingEnv(LazyEnv):
             x[1] += self.np_random.normal(0.0, self.noise_e_psi)
         self._x, self._s, self._last_u = x, self._s + float(ds), float(u[0])
         departed = bool(terminal(x, self.lane_half_width))
+        self._running = not departed
         r = float(r_cost) - self.departure_penalty * departed
         info = {**self._events_info(lane_departure=departed), **self._diagnostics()}
         return self._obs(), r, departed, False, info
@@ -438,7 +442,7 @@ class LaneFollowingLQR(ReferenceAgent):
     def __init__(self, env: gym.Env, seed: int | None = None, gamma: float = 1.0) -> None:
         super().__init__(env, seed)
         base = unwrapped_env(env, LaneFollowingEnv, "LaneFollowingLQR")
-        self.gamma = discount_factor(gamma)
+        self.gamma = check_discount(gamma)
         self.wheelbase = base.wheelbase
         self.steering_lag = base.steering_lag
         self.gain: FloatArray = lqr_gain(

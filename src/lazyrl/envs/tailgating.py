@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lazyrl._validation import negative_float, one_of, positive_float, positive_range
+from lazyrl._validation import check_choice, check_positive, check_range, check_real, describe
 from lazyrl.agents.reference import ReferenceAgent
 from lazyrl.envs._base import LazyEnv
 from lazyrl.envs._control import unwrapped_env
@@ -131,6 +131,15 @@ def terminal(state: ArrayLike) -> np.ndarray:
 # -- the environment ------------------------------------------------------------------
 
 
+def _bracket(value: Any, name: str) -> tuple[float, float]:
+    """``value`` as a pair ``(low < 0, high > 0)`` of finite floats, or raise naming ``name``."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, (tuple, list, np.ndarray)) \
+            or len(value) != 2:
+        raise TypeError(f"{name} must be a pair (low < 0, high > 0), got {describe(value)}")
+    return (check_real(value[0], f"{name}[0]", high=0.0, high_open=True),
+            check_real(value[1], f"{name}[1]", low=0.0, low_open=True))
+
+
 class TailgatingEnv(LazyEnv):
     """Follow a lead car at the highest speed without tailgating it.
 
@@ -240,33 +249,33 @@ class TailgatingEnv(LazyEnv):
         max_gap: float = 10_000.0,
     ) -> None:
         modes = (None, *self.metadata["render_modes"])
-        self.render_mode = one_of(render_mode, "render_mode", modes)
-        self.dt = positive_float(dt, "dt")  # decision step [s]
-        self.v_max = positive_float(v_max, "v_max")  # speed limit of both cars [m/s] (120 km/h)
-        self.a_min = negative_float(a_min, "a_min")  # hardest ego braking [m/s²] (< 0)
-        self.a_max = positive_float(a_max, "a_max")  # strongest ego acceleration [m/s²]
-        self.car_length = positive_float(car_length, "car_length", allow_zero=True)  # ℓ [m]
-        self.s0 = positive_float(s0, "s0", allow_zero=True)  # jam distance of d_safe [m]
-        self.h_safe = positive_float(h_safe, "h_safe", allow_zero=True)  # safe time headway [s]
-        self.tailgating_weight = positive_float(
+        self.render_mode = check_choice(render_mode, "render_mode", modes)
+        self.dt = check_positive(dt, "dt")  # decision step [s]
+        self.v_max = check_positive(v_max, "v_max")  # speed limit of both cars [m/s] (120 km/h)
+        # hardest ego braking [m/s²] (< 0)
+        self.a_min = check_real(a_min, "a_min", high=0.0, high_open=True)
+        self.a_max = check_positive(a_max, "a_max")  # strongest ego acceleration [m/s²]
+        self.car_length = check_positive(car_length, "car_length", allow_zero=True)  # ℓ [m]
+        self.s0 = check_positive(s0, "s0", allow_zero=True)  # jam distance of d_safe [m]
+        self.h_safe = check_positive(h_safe, "h_safe", allow_zero=True)  # safe time headway [s]
+        self.tailgating_weight = check_positive(
             tailgating_weight, "tailgating_weight", allow_zero=True
         )
-        self.collision_penalty = positive_float(
+        self.collision_penalty = check_positive(
             collision_penalty, "collision_penalty", allow_zero=True
         )
-        self.lead_speed_range = positive_range(lead_speed_range, "lead_speed_range")  # v_L* [m/s]
-        self.lead_resample_time = positive_range(lead_resample_time, "lead_resample_time")  # [s]
-        self.lead_accel = positive_float(lead_accel, "lead_accel")  # IDM a_max of the lead [m/s²]
-        self.lead_accel_limits = (float(lead_accel_limits[0]), float(lead_accel_limits[1]))
-        if not self.lead_accel_limits[0] < 0 < self.lead_accel_limits[1]:
-            raise ValueError(f"lead_accel_limits must bracket 0, got {lead_accel_limits!r}")
+        self.lead_speed_range = check_range(lead_speed_range, "lead_speed_range")  # v_L* [m/s]
+        self.lead_resample_time = check_range(lead_resample_time, "lead_resample_time")  # [s]
+        self.lead_accel = check_positive(lead_accel, "lead_accel")  # IDM a_max of the lead [m/s²]
+        self.lead_accel_limits = _bracket(lead_accel_limits, "lead_accel_limits")
         # rate of the lead's braking events [1/s]
-        self.braking_rate = positive_float(braking_rate, "braking_rate", allow_zero=True)
-        self.braking_decel = negative_float(braking_decel, "braking_decel")  # [m/s²] (< 0)
-        self.braking_duration = positive_range(braking_duration, "braking_duration")  # [s]
-        self.start_speed = positive_range(start_speed, "start_speed")  # v = v_L at reset [m/s]
-        self.start_gap_factor = positive_range(start_gap_factor, "start_gap_factor")  # × d_safe
-        self.max_gap = positive_float(max_gap, "max_gap")  # range of the gap sensor [m]
+        self.braking_rate = check_positive(braking_rate, "braking_rate", allow_zero=True)
+        self.braking_decel = check_real(  # [m/s²] (< 0)
+            braking_decel, "braking_decel", high=0.0, high_open=True)
+        self.braking_duration = check_range(braking_duration, "braking_duration")  # [s]
+        self.start_speed = check_range(start_speed, "start_speed")  # v = v_L at reset [m/s]
+        self.start_gap_factor = check_range(start_gap_factor, "start_gap_factor")  # × d_safe
+        self.max_gap = check_positive(max_gap, "max_gap")  # range of the gap sensor [m]
         if self.lead_speed_range[1] > self.v_max or self.start_speed[1] > self.v_max:
             raise ValueError("lead_speed_range and start_speed must not exceed v_max")
         # per-step probability of a braking event: a Poisson process of rate braking_rate
@@ -316,9 +325,11 @@ class TailgatingEnv(LazyEnv):
                     f"and both speeds v and v + dv in [0, {self.v_max}]"
                 )
             self._x = given
+        self._running = True
         return self._obs(), {**self._events_info(), **self._diagnostics()}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        self._check_running()
         a = self._clip_action(action)
         rng = self.np_random
         if self._resample_left <= 0:
@@ -340,6 +351,7 @@ class TailgatingEnv(LazyEnv):
         )
         x_next = transition(self._x, a, self._lead_a, dt=self.dt, v_max=self.v_max)
         collided = bool(terminal(x_next))
+        self._running = not collided
         tailgating = bool(self._x[0] < self.safe_distance(self._x[1]))
         r = reward(
             self._x,
@@ -455,12 +467,12 @@ class IDMController(ReferenceAgent):
     ) -> None:
         super().__init__(env, seed)
         base = unwrapped_env(env, TailgatingEnv, "IDMController")
-        self.T = positive_float(T, "T")
-        self.a_max = positive_float(a_max, "a_max")
-        self.b = positive_float(b, "b")
-        self.delta = positive_float(delta, "delta")
-        self.v0 = positive_float(base.v_max if v0 is None else v0, "v0")
-        self.s0 = positive_float(base.s0 if s0 is None else s0, "s0", allow_zero=True)
+        self.T = check_positive(T, "T")
+        self.a_max = check_positive(a_max, "a_max")
+        self.b = check_positive(b, "b")
+        self.delta = check_positive(delta, "delta")
+        self.v0 = check_positive(base.v_max if v0 is None else v0, "v0")
+        self.s0 = check_positive(base.s0 if s0 is None else s0, "s0", allow_zero=True)
 
     def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
         a = idm_acceleration(
@@ -489,8 +501,8 @@ class TimeGapController(ReferenceAgent):
     ) -> None:
         super().__init__(env, seed)
         base = unwrapped_env(env, TailgatingEnv, "TimeGapController")
-        self.k1 = positive_float(k1, "k1", allow_zero=True)
-        self.k2 = positive_float(k2, "k2", allow_zero=True)
+        self.k1 = check_positive(k1, "k1", allow_zero=True)
+        self.k2 = check_positive(k2, "k2", allow_zero=True)
         self.s0, self.h_safe = base.s0, base.h_safe
 
     def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:

@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from lazyrl._validation import as_finite_vector, clip_action
+from lazyrl._validation import as_finite_vector, check_bool, check_real, clip_action
 from lazyrl.model.dpn import DPN
 from lazyrl.types import FloatArray
 
@@ -83,11 +83,9 @@ class ModelEnv(gym.Env[np.ndarray, np.ndarray]):
             if not isinstance(space, gym.spaces.Box) or space.shape != (n,):
                 raise ValueError(f"{name} must be a Box of shape ({n},) for this model, "
                                  f"got {space!r}")
-        if not 0.0 < float(termination_threshold) <= 1.0:
-            raise ValueError(f"termination_threshold must lie in (0, 1], "
-                             f"got {termination_threshold!r}")
-        self.sample = bool(sample)
-        self.termination_threshold = float(termination_threshold)
+        self.sample = check_bool(sample, "sample")
+        self.termination_threshold = check_real(termination_threshold, "termination_threshold",
+                                                low=0.0, high=1.0, low_open=True)
         self._low = self.action_space.low.astype(np.float64)
         self._high = self.action_space.high.astype(np.float64)
         self.state: FloatArray | None = None
