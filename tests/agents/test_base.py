@@ -79,7 +79,7 @@ def test_callback_false_stops_learning():
 @pytest.mark.parametrize("bad", [-1, 1.5, "3", True])
 def test_learn_rejects_bad_trial_counts(bad):
     env = _pendulum()
-    with pytest.raises(ValueError, match="trials"):
+    with pytest.raises((TypeError, ValueError), match="trials must be an integer >= 0"):
         _CountingAgent(env).learn(env, trials=bad)
 
 

@@ -23,7 +23,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from lazyrl._validation import as_finite_vector
+from lazyrl._validation import as_finite_vector, check_bool, check_int, check_real, describe
 from lazyrl.types import FloatArray, TrialCallback, TrialStats
 
 
@@ -74,19 +74,31 @@ class BaseAgent(abc.ABC):
         Parameters
         ----------
         obs : array_like, shape (obs_dim,)
+            Exactly one observation of real numbers. Nothing is reshaped: a batch such as
+            ``(1, obs_dim)`` or a column ``(obs_dim, 1)`` is refused rather than guessed
+            at, and so are bools, complex numbers and strings (each is more likely a
+            mistake than an observation). Finite values outside the observation space are
+            clipped into it — the learning agents also clip to their scale bounds widened
+            by 1000 widths (:func:`lazyrl.agents.exploration.observation_box`) — because
+            an env never emits them, and beyond them the arithmetic can overflow
+            (``nn-q`` returned −1 from an ``inf`` inside its network for ``[1e308, 1e308]``);
+            the action is then that of the nearest point of the box.
         deterministic : bool
             ``True`` for the greedy policy, ``False`` for the exploration policy.
 
         Returns
         -------
         action : ndarray, shape (act_dim,)
-            The action alone (no recurrent state).
+            The action alone (no recurrent state), always finite.
 
         Raises
         ------
         ValueError
-            If ``obs`` has the wrong size or is not finite.
+            If ``obs`` has another shape than ``(obs_dim,)`` or is not finite.
+        TypeError
+            If ``obs`` does not hold real numbers, or ``deterministic`` is not a bool.
         """
+        deterministic = check_bool(deterministic, "deterministic")
         return self._policy(self._check_obs(obs), deterministic)
 
     def learn(
@@ -100,12 +112,25 @@ class BaseAgent(abc.ABC):
         ``history_`` and passed to ``callback``; a callback returning ``False`` stops
         learning early.
 
+        Every step is checked before the agent uses it: an observation, reward or
+        termination flag from ``env`` that is not what Gymnasium promises (a NaN or
+        infinite reward, an observation of the wrong shape or with NaN) stops learning with
+        an error naming it, before the agent draws its next action or learns anything from
+        the step — the transitions of the trial before it have been learned.
+
         Returns
         -------
         self
+
+        Raises
+        ------
+        TypeError, ValueError
+            If ``trials`` is not an integer >= 0 or ``callback`` is not callable; or for a
+            bad observation, reward or flag from ``env`` (see above).
         """
-        if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or trials < 0:
-            raise ValueError(f"trials must be a non-negative integer, got {trials!r}")
+        trials = check_int(trials, "trials", low=0)
+        if callback is not None and not callable(callback):
+            raise TypeError(f"callback must be None or callable, got {describe(callback)}")
         self._check_env(env)
         events: tuple[str, ...] = tuple(getattr(env.unwrapped, "events", ()))
         for _ in range(int(trials)):
@@ -183,8 +208,13 @@ class BaseAgent(abc.ABC):
 
     # -- internals --------------------------------------------------------------
 
-    def _check_obs(self, obs: Any) -> FloatArray:
-        return as_finite_vector(obs, self.obs_dim, "observation")
+    def _check_obs(self, obs: Any, name: str = "observation") -> FloatArray:
+        """``obs`` as a new float64 ``(obs_dim,)`` vector clipped into the observation
+        space, or ``TypeError``/``ValueError`` naming ``name`` (see :meth:`predict`)."""
+        arr = as_finite_vector(obs, self.obs_dim, name)
+        space = self.observation_space
+        return np.clip(arr, space.low.astype(np.float64), space.high.astype(np.float64),
+                       out=arr)
 
     def _check_env(self, env: gym.Env) -> None:
         if env.observation_space.shape != self.observation_space.shape:
@@ -204,20 +234,25 @@ class BaseAgent(abc.ABC):
         self._seeded_envs.add(key)
         start = time.perf_counter()
         obs_raw, _ = env.reset(seed=seed)
-        obs = self._check_obs(obs_raw)
+        obs = self._check_obs(obs_raw, "observation from env.reset")
         self._begin_trial(obs)
         action = self._act(obs)
         total, length = 0.0, 0
         counts = dict.fromkeys(events, 0)
         while True:
-            next_raw, reward, terminated, truncated, info = env.step(action)
-            next_obs = self._check_obs(next_raw)
-            total += float(reward)
+            next_raw, reward_raw, terminated_raw, truncated_raw, info = env.step(action)
+            # checked before _act draws from the agent's random stream and before _observe
+            # learns: a refused step leaves the agent as the previous step left it
+            next_obs = self._check_obs(next_raw, "observation from env.step")
+            reward = check_real(reward_raw, "reward from env.step")
+            terminated = check_bool(terminated_raw, "terminated from env.step")
+            truncated = check_bool(truncated_raw, "truncated from env.step")
+            total += reward
             length += 1
             for name in events:
                 counts[name] += int(bool(info.get(name, False)))
             next_action = None if terminated else self._act(next_obs)
-            self._observe(obs, action, float(reward), next_obs, bool(terminated), next_action)
+            self._observe(obs, action, reward, next_obs, terminated, next_action)
             if terminated or truncated:
                 break
             assert next_action is not None  # not terminated, so an action was chosen

@@ -1,24 +1,22 @@
 """Gaussian exploration noise decayed per trial, shared by the model-free learners.
 
-DOMAINS.md §6.1 and §8.9: "Gaussian exploration noise of 0.1 × action range, decayed per
-trial". The behaviour action is the greedy one plus independent Gaussian noise in each
-action coordinate, clipped into the action box; after every trial the noise width is
-multiplied by a decay factor (never below a floor).
+The behaviour action is the greedy one plus independent Gaussian noise in each action
+coordinate (0.1 × the action range at first), clipped into the action box; after every
+trial the noise width is multiplied by a decay factor (never below a floor).
 
-The module also holds the two small checks both model-free agents (``kr-q``/``lwr-q`` and
-``nn-q``) share: :func:`check_real` for hyperparameters and :func:`resolve_obs_bounds` for
-the observation scale bounds (DESIGN.md "The linear-smoother view": points are scaled into
-a box before any distance or network input).
+The module also holds what the learning agents (``kr-q``/``lwr-q``, ``nn-q`` and the
+model-based ones) share about observations: :func:`resolve_obs_bounds` for the observation
+scale bounds (points are scaled into a box before any distance or network input, paper §2)
+and :func:`observation_box`, the box every observation is clipped into.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
-from lazyrl._validation import as_finite_vector
+from lazyrl._validation import as_finite_vector, check_real
 from lazyrl.types import FloatArray
 
 DEFAULT_SCALE = 0.1
@@ -32,6 +30,9 @@ return from (±1, 0) of −8.3 (3 of 10 greedy policies left the world from one 
 revisiting actions whose stored values went stale while the policy was still failing."""
 DEFAULT_MIN_SCALE = 0.0
 """Floor of the noise width, as a fraction of each action range."""
+OBS_CLIP_WIDTHS = 1000.0
+"""How far beyond its scale bounds an observation may lie, in widths of the bounds, before
+the learning agents clip it (:func:`observation_box`)."""
 
 
 def perturb_action(
@@ -72,48 +73,8 @@ def perturb_action(
     return np.clip(action + noise, low, high)
 
 
-def check_real(
-    value: Any,
-    name: str,
-    *,
-    low: float | None = None,
-    high: float | None = None,
-    low_open: bool = False,
-) -> float:
-    """Return ``value`` as a finite float in ``[low, high]`` (``(low, high]`` if
-    ``low_open``), else raise naming ``name`` and the bad value (STYLE.md 13).
-
-    Raises
-    ------
-    TypeError
-        If ``value`` is not a real number (``bool`` is refused).
-    ValueError
-        If it is not finite or lies outside the range.
-    """
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a real number, got {value!r}")
-    out = float(value)
-    too_low = low is not None and (out <= low if low_open else out < low)
-    too_high = high is not None and out > high
-    if not math.isfinite(out) or too_low or too_high:
-        left = "(" if low_open else "["
-        lo = "-inf" if low is None else repr(low)
-        hi = "inf" if high is None else repr(high)
-        raise ValueError(f"{name} must be finite and in {left}{lo}, {hi}], got {value!r}")
-    return out
-
-
-def check_int(value: Any, name: str, *, low: int) -> int:
-    """Return ``value`` as an int ``>= low``, else raise naming ``name`` (STYLE.md 13)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an integer, got {value!r}")
-    if value < low:
-        raise ValueError(f"{name} must be >= {low}, got {value!r}")
-    return int(value)
-
-
 def resolve_obs_bounds(env: Any, obs_bounds: Any, obs_dim: int) -> tuple[FloatArray, FloatArray]:
-    """The finite observation box used to scale ψ (DESIGN.md, "points are scaled").
+    """The finite observation box used to scale ψ (points are scaled, paper §2).
 
     Parameters
     ----------
@@ -154,8 +115,49 @@ def resolve_obs_bounds(env: Any, obs_bounds: Any, obs_dim: int) -> tuple[FloatAr
     return low_v, high_v
 
 
+def observation_box(
+    space: Any, scale_low: FloatArray, scale_high: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """The box the learning agents clip every observation into.
+
+    The observation space's box, further limited to the scale bounds widened by
+    :data:`OBS_CLIP_WIDTHS` of their widths on each side (so an unbounded or enormous
+    space still gives a finite box).
+
+    Why clip rather than refuse: an env never emits an observation outside its space, and
+    the scale bounds are a typical range, so no observation a learning run sees is changed
+    (seeded runs are bit for bit what they were). Beyond 1000 widths nothing the agents
+    compute can still tell points apart — kernel weights vanish beyond 3τ, the network's
+    tanh units saturate — but the numbers can still overflow: squared distances, the
+    network's ``Wx``, the DPN's quadratic features (``1e308`` gave ``inf``, NaN and a
+    failed Cholesky factorisation in the planner). A clipped observation gives the action
+    of the nearest point of the box, a finite one.
+
+    Parameters
+    ----------
+    space : gymnasium.spaces.Box
+        The agent's observation space (infinite bounds allowed).
+    scale_low, scale_high : ndarray, shape (obs_dim,)
+        The finite scale bounds (:func:`resolve_obs_bounds`).
+
+    Returns
+    -------
+    low, high : ndarray, shape (obs_dim,)
+        Finite, ``low < high``.
+    """
+    width = scale_high - scale_low
+    low = np.maximum(np.asarray(space.low, dtype=np.float64), scale_low - OBS_CLIP_WIDTHS * width)
+    high = np.minimum(np.asarray(space.high, dtype=np.float64),
+                      scale_high + OBS_CLIP_WIDTHS * width)
+    # a space that lies entirely outside the widened scale box: keep the widened box
+    bad = high <= low
+    low[bad], high[bad] = (scale_low - OBS_CLIP_WIDTHS * width)[bad], \
+        (scale_high + OBS_CLIP_WIDTHS * width)[bad]
+    return low, high
+
+
 class GaussianExploration:
-    """Per-trial decayed Gaussian noise on a box action space (DOMAINS.md §8.9).
+    """Per-trial decayed Gaussian noise on a box action space.
 
     Parameters
     ----------

@@ -19,13 +19,20 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from lazyrl._validation import (
+    check_bool,
+    check_choice,
+    check_in_box,
+    check_real,
+    check_seed,
+)
 from lazyrl.action_search import DEFAULT_GRAD_STEPS
 from lazyrl.agents.exploration import (
     DEFAULT_DECAY,
     DEFAULT_MIN_SCALE,
     DEFAULT_SCALE,
     GaussianExploration,
-    check_real,
+    observation_box,
     resolve_obs_bounds,
 )
 from lazyrl.agents.sarsa import SarsaAgent
@@ -83,8 +90,12 @@ n_grid, grad_steps, prior_weight, n_extra
     Notes
     -----
     ``predict(obs)`` is the greedy action of the memory; ``predict(obs, deterministic=False)``
-    adds the exploration noise (clipped into the box).
+    adds the exploration noise (clipped into the box). Observations are clipped into
+    :func:`~lazyrl.agents.exploration.observation_box` (the observation space, at most
+    1000 widths of ``obs_bounds`` beyond them) before the memory or the model sees them.
     """
+
+    _obs_box: tuple[FloatArray, FloatArray] | None = None
 
     def __init__(
         self,
@@ -112,10 +123,8 @@ n_grid, grad_steps, prior_weight, n_extra
         exploration_decay: float = DEFAULT_DECAY,
         exploration_min_scale: float = DEFAULT_MIN_SCALE,
     ) -> None:
-        super().__init__(env, seed)
-        if smoother not in SMOOTHERS:
-            raise ValueError(f"smoother must be one of {SMOOTHERS}, got {smoother!r}")
-        self.smoother = smoother
+        super().__init__(env, check_seed(seed))
+        self.smoother = check_choice(smoother, "smoother", SMOOTHERS)
         self.gamma = check_real(gamma, "gamma", low=0.0, high=1.0)
         self.exploration = GaussianExploration(
             self.action_low,
@@ -125,6 +134,7 @@ n_grid, grad_steps, prior_weight, n_extra
             min_scale=exploration_min_scale,
         )
         self.obs_low, self.obs_high = resolve_obs_bounds(env, obs_bounds, self.obs_dim)
+        self._obs_box = observation_box(self.observation_space, self.obs_low, self.obs_high)
         memory_rng = np.random.default_rng(self._spare_stream.spawn(1)[0])
         self.memory = InstanceQ(
             self.obs_low,
@@ -151,6 +161,43 @@ n_grid, grad_steps, prior_weight, n_extra
         self.n_updates_ = 0
         self.n_inserts_ = 0
         self._reset_trial_counters()
+
+    def _check_obs(self, obs: Any, name: str = "observation") -> FloatArray:
+        if self._obs_box is None:  # an agent saved before the box existed
+            self._obs_box = observation_box(self.observation_space, self.obs_low, self.obs_high)
+        return np.clip(super()._check_obs(obs, name), *self._obs_box)
+
+    def check_transition(
+        self,
+        obs: Any,
+        action: Any,
+        reward: Any,
+        next_obs: Any,
+        terminated: Any,
+        next_action: Any,
+    ) -> tuple[FloatArray, FloatArray, float, FloatArray, bool, FloatArray | None]:
+        """Validate one transition as :meth:`update` takes it; nothing is changed.
+
+        Observations as :meth:`predict` takes them (clipped into the observation box),
+        actions of shape ``(act_dim,)`` inside the action box (up to float32 rounding:
+        the agent's own actions always are), a finite real reward and a bool
+        ``terminated``; ``next_action`` may be ``None`` only when the step terminated or
+        is not bootstrapped.
+
+        Raises
+        ------
+        TypeError, ValueError
+            Naming the argument and the bad value.
+        """
+        return (
+            self._check_obs(obs, "obs"),
+            check_in_box(action, self.action_low, self.action_high, "action"),
+            check_real(reward, "reward"),
+            self._check_obs(next_obs, "next_obs"),
+            check_bool(terminated, "terminated"),
+            None if next_action is None else check_in_box(
+                next_action, self.action_low, self.action_high, "next_action"),
+        )
 
     def _reset_trial_counters(self) -> None:
         self._trial_updates = 0
@@ -192,7 +239,15 @@ n_grid, grad_steps, prior_weight, n_extra
         -------
         UpdateResult
             The memory's record (prediction, TD error, changed ids and their ΔQ, insertion).
+
+        Raises
+        ------
+        TypeError, ValueError
+            For a bad transition (:meth:`check_transition`: a NaN or infinite reward, an
+            observation of the wrong shape, ...), before anything changes.
         """
+        obs, action, reward, next_obs, terminated, next_action = self.check_transition(
+            obs, action, reward, next_obs, terminated, next_action)
         target = self.sarsa_target(reward, next_obs, terminated, next_action)
         result = self.memory.update(obs, action, target)
         self.n_updates_ += 1

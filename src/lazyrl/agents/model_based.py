@@ -30,19 +30,21 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from lazyrl.action_search import DEFAULT_GRAD_STEPS
-from lazyrl.agents.exploration import (
-    DEFAULT_DECAY,
-    DEFAULT_MIN_SCALE,
-    DEFAULT_SCALE,
+from lazyrl._validation import (
+    check_bool,
+    check_choice,
     check_int,
+    check_positive,
     check_real,
+    describe,
 )
+from lazyrl.action_search import DEFAULT_GRAD_STEPS
+from lazyrl.agents.exploration import DEFAULT_DECAY, DEFAULT_MIN_SCALE, DEFAULT_SCALE
 from lazyrl.agents.instance_sarsa import LWR_RIDGE, InstanceSarsa
 from lazyrl.memory.learning import check_batch_update
 from lazyrl.model import DPN, Structure, structure_for
 from lazyrl.planning.backup import NEXT_ACTIONS
-from lazyrl.planning.candidates import Predecessors, RandomCandidates
+from lazyrl.planning.candidates import PREDECESSOR_METHODS, Predecessors, RandomCandidates
 from lazyrl.planning.planners import PLANNERS, Budget, RealStep, make_planner
 from lazyrl.planning.priority import MODEL_TERMS
 from lazyrl.types import FloatArray
@@ -203,6 +205,36 @@ exploration_decay, exploration_min_scale
         plan_inserts_per_step: int | None = None,
         batch_update: str = "sum",
     ) -> None:
+        # every setting is checked whichever planner uses it, so a mistyped setting of
+        # another planner (n_random=2.7 for dyna) is refused rather than ignored
+        ints = {name: check_int(value, name, low=low) for name, value, low in (
+            ("batch_backups", batch_backups, 1), ("lookahead_depth", lookahead_depth, 1),
+            ("n_random", n_random, 0), ("n_mcmc", n_mcmc, 0), ("mcmc_chains", mcmc_chains, 1),
+            ("mh_steps", mh_steps, 0), ("queue_capacity", queue_capacity, 1),
+            ("plan_after", plan_after, 0), ("verify", verify, 1))}
+        flags = {name: check_bool(value, name) for name, value in (
+            ("own_change", own_change), ("pipeline", pipeline), ("fallback", fallback))}
+        check_choice(planner, "planner", PLANNERS)
+        check_choice(next_action, "next_action", NEXT_ACTIONS)
+        check_choice(model_term, "model_term", MODEL_TERMS)
+        check_choice(predecessors, "predecessors", PREDECESSOR_METHODS)
+        queue_threshold = check_positive(queue_threshold, "queue_threshold", allow_zero=True)
+        random_share = check_real(random_share, "random_share", low=0.0, high=1.0)
+        uniform_fraction = check_real(uniform_fraction, "uniform_fraction", low=0.0, high=1.0)
+        model_ridge = check_positive(model_ridge, "model_ridge")
+        plan_alpha = check_real(plan_alpha, "plan_alpha", low=0.0, high=1.0, low_open=True,
+                                allow_none=True)
+        plan_inserts_per_step = check_int(plan_inserts_per_step, "plan_inserts_per_step",
+                                          low=0, allow_none=True)
+        ms = check_positive(ms_per_step, "ms_per_step", allow_zero=True, allow_none=True)
+        budget = Budget(
+            check_int(backups_per_step, "backups_per_step", low=0, allow_none=True),
+            None if ms is None else ms / 1000.0,
+            check_int(max_backups_per_step, "max_backups_per_step", low=0, allow_none=True),
+            check_positive(plan_tolerance, "plan_tolerance", allow_zero=True))
+        if structure is not None and not isinstance(structure, Structure):
+            raise TypeError(f"structure must be None or a lazyrl.model.Structure, got "
+                            f"{describe(structure)}")
         super().__init__(
             env, seed, smoother=smoother, gamma=gamma, kernel=kernel, tau=tau, k=k,
             radius=radius, alpha=alpha, epsilon=epsilon, min_distance=min_distance, q0=q0,
@@ -212,53 +244,27 @@ exploration_decay, exploration_min_scale
             exploration_min_scale=exploration_min_scale,
         )
         self.memory.batch_update = check_batch_update(batch_update, self.memory.smoother)
-        if planner not in PLANNERS:
-            raise ValueError(f"planner must be one of {PLANNERS}, got {planner!r}")
-        if next_action not in NEXT_ACTIONS:
-            raise ValueError(f"next_action must be one of {NEXT_ACTIONS}, got {next_action!r}")
-        if model_term not in MODEL_TERMS:
-            raise ValueError(f"model_term must be one of {MODEL_TERMS}, got {model_term!r}")
-        backups = None if backups_per_step is None else check_int(
-            backups_per_step, "backups_per_step", low=0)
-        seconds = None if ms_per_step is None else check_real(
-            ms_per_step, "ms_per_step", low=0.0) / 1000.0
-        grow = None if max_backups_per_step is None else check_int(
-            max_backups_per_step, "max_backups_per_step", low=0)
-        self.budget = Budget(backups, seconds, grow, check_real(
-            plan_tolerance, "plan_tolerance", low=0.0))
+        self.budget = budget
         self.planner_name = planner
-        self.plan_after = check_int(plan_after, "plan_after", low=0)
-        if structure is not None and not isinstance(structure, Structure):
-            raise TypeError(f"structure must be a lazyrl.model.Structure, got {structure!r}")
+        self.plan_after = ints["plan_after"]
         self.model = DPN(structure if structure is not None else structure_for(env),
                          ridge=model_ridge)
         self.candidates = RandomCandidates(self.obs_low, self.obs_high, self.action_low,
                                            self.action_high, uniform_fraction)
         plan_rng = np.random.default_rng(self._spare_stream.spawn(1)[0])
         common: dict[str, Any] = {
-            "gamma": self.gamma, "rng": plan_rng,
-            "batch": check_int(batch_backups, "batch_backups", low=1),
-            "next_action": next_action,
-            "alpha": None if plan_alpha is None else check_real(plan_alpha, "plan_alpha",
-                                                                low=0.0, high=1.0),
-            "inserts_per_step": None if plan_inserts_per_step is None else check_int(
-                plan_inserts_per_step, "plan_inserts_per_step", low=0)}
+            "gamma": self.gamma, "rng": plan_rng, "batch": ints["batch_backups"],
+            "next_action": next_action, "alpha": plan_alpha,
+            "inserts_per_step": plan_inserts_per_step}
         if planner == "lookahead":
-            common["depth"] = check_int(lookahead_depth, "lookahead_depth", low=1)
+            common["depth"] = ints["lookahead_depth"]
         elif planner == "prioritized":
             common.update(
-                n_random=check_int(n_random, "n_random", low=0),
-                n_predecessors=check_int(n_mcmc, "n_mcmc", low=0),
-                predecessors=Predecessors(predecessors, check_int(mcmc_chains, "mcmc_chains",
-                                                                  low=1),
-                                          check_int(mh_steps, "mh_steps", low=0)),
-                queue_capacity=check_int(queue_capacity, "queue_capacity", low=1),
-                queue_threshold=check_real(queue_threshold, "queue_threshold", low=0.0),
-                model_term=model_term,
-                verify=check_int(verify, "verify", low=1),
-                random_share=check_real(random_share, "random_share", low=0.0, high=1.0),
-                own_change=bool(own_change), pipeline=bool(pipeline),
-                fallback=bool(fallback))
+                n_random=ints["n_random"], n_predecessors=ints["n_mcmc"],
+                predecessors=Predecessors(predecessors, ints["mcmc_chains"], ints["mh_steps"]),
+                queue_capacity=ints["queue_capacity"], queue_threshold=queue_threshold,
+                model_term=model_term, verify=ints["verify"], random_share=random_share,
+                **flags)
         self.planner = make_planner(planner, self.memory, self.model, self.candidates, **common)
         self.n_backups_ = 0
         self._reset_model_counters()

@@ -30,14 +30,21 @@ from typing import Any, NamedTuple
 import gymnasium as gym
 import numpy as np
 
+from lazyrl._validation import (
+    check_bool,
+    check_in_box,
+    check_int,
+    check_positive,
+    check_real,
+    check_seed,
+)
 from lazyrl.action_search import DEFAULT_GRAD_STEPS, candidate_grid, greedy_actions
 from lazyrl.agents.exploration import (
     DEFAULT_DECAY,
     DEFAULT_MIN_SCALE,
     DEFAULT_SCALE,
     GaussianExploration,
-    check_int,
-    check_real,
+    observation_box,
     resolve_obs_bounds,
 )
 from lazyrl.agents.sarsa import SarsaAgent
@@ -180,7 +187,17 @@ class NeuralQ(SarsaAgent):
         Grid candidates per action dimension in the greedy-action search.
     grad_steps : int, default 3
         Projected gradient-ascent steps refining the best candidate.
+
+    Notes
+    -----
+    Observations are clipped into :func:`~lazyrl.agents.exploration.observation_box`
+    before they reach the network (``predict([1e308, 1e308])`` on CC-A overflowed to
+    ``inf`` in the input scaling and returned −1; it now returns the action at the corner
+    of the observation space). A learning run never sees the difference: its observations
+    lie in the observation space.
     """
+
+    _obs_box: tuple[FloatArray, FloatArray] | None = None
 
     def __init__(
         self,
@@ -199,11 +216,11 @@ class NeuralQ(SarsaAgent):
         n_grid: int = 21,
         grad_steps: int = DEFAULT_GRAD_STEPS,
     ) -> None:
-        super().__init__(env, seed)
+        super().__init__(env, check_seed(seed))
         self.gamma = check_real(gamma, "gamma", low=0.0, high=1.0)
-        self.learning_rate = check_real(learning_rate, "learning_rate", low=0.0, low_open=True)
+        self.learning_rate = check_positive(learning_rate, "learning_rate")
         self.n_hidden = check_int(n_hidden, "n_hidden", low=1)
-        self.init_scale = check_real(init_scale, "init_scale", low=0.0)
+        self.init_scale = check_positive(init_scale, "init_scale", allow_zero=True)
         self.q0 = check_real(q0, "q0")
         self.n_grid = check_int(n_grid, "n_grid", low=2)
         self.grad_steps = check_int(grad_steps, "grad_steps", low=0)
@@ -215,6 +232,7 @@ class NeuralQ(SarsaAgent):
             min_scale=exploration_min_scale,
         )
         self.obs_low, self.obs_high = resolve_obs_bounds(env, obs_bounds, self.obs_dim)
+        self._obs_box = observation_box(self.observation_space, self.obs_low, self.obs_high)
         self._in_low = np.concatenate([self.obs_low, self.action_low])
         self._in_high = np.concatenate([self.obs_high, self.action_high])
         self._grid = candidate_grid(self.action_low, self.action_high, self.n_grid)
@@ -225,6 +243,37 @@ class NeuralQ(SarsaAgent):
         self._trial_updates = 0
         self._trial_abs_td = 0.0
         self._trial_sigma = float(np.mean(self.exploration.sigma))
+
+    # -- validation -------------------------------------------------------------
+
+    def _check_obs(self, obs: Any, name: str = "observation") -> FloatArray:
+        if self._obs_box is None:  # an agent saved before the box existed
+            self._obs_box = observation_box(self.observation_space, self.obs_low, self.obs_high)
+        return np.clip(super()._check_obs(obs, name), *self._obs_box)
+
+    def check_transition(
+        self,
+        obs: Any,
+        action: Any,
+        reward: Any,
+        next_obs: Any,
+        terminated: Any,
+        next_action: Any,
+    ) -> tuple[FloatArray, FloatArray, float, FloatArray, bool, FloatArray | None]:
+        """Validate one transition as :meth:`update` takes it; nothing is changed.
+
+        As :meth:`InstanceSarsa.check_transition
+        <lazyrl.agents.instance_sarsa.InstanceSarsa.check_transition>`.
+        """
+        return (
+            self._check_obs(obs, "obs"),
+            check_in_box(action, self.action_low, self.action_high, "action"),
+            check_real(reward, "reward"),
+            self._check_obs(next_obs, "next_obs"),
+            check_bool(terminated, "terminated"),
+            None if next_action is None else check_in_box(
+                next_action, self.action_low, self.action_high, "next_action"),
+        )
 
     # -- the Q-function ---------------------------------------------------------
 
@@ -279,7 +328,16 @@ class NeuralQ(SarsaAgent):
 
         ``δ = r + γ (1 − terminated) Q(s', a') − Q(s, a)``; a terminal step (or
         ``next_action is None``) does not bootstrap.
+
+        Raises
+        ------
+        TypeError, ValueError
+            For a bad transition (:meth:`check_transition`: a NaN or infinite reward, an
+            observation of the wrong shape, ...), before any weight changes. A NaN reward
+            used to turn all the weights into NaN.
         """
+        obs, action, reward, next_obs, terminated, next_action = self.check_transition(
+            obs, action, reward, next_obs, terminated, next_action)
         x = self._inputs(obs, action)
         q_sa = float(mlp_forward(self.params_, x)[0][0])
         bootstrap = 0.0

@@ -13,12 +13,20 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from lazyrl._validation import check_seed
 from lazyrl.agents.base import BaseAgent
 from lazyrl.types import Agent, FloatArray
 
 
 class ReferenceAgent(BaseAgent):
-    """Base of the non-learning controllers: ``learn`` only runs (and logs) trials."""
+    """Base of the non-learning controllers: ``learn`` only runs (and logs) trials.
+
+    Observations are clipped into the observation space (:meth:`BaseAgent.predict`), so a
+    controller's closed-form law never sees the huge values that would overflow it.
+    """
+
+    def __init__(self, env: gym.Env, seed: int | None = None) -> None:
+        super().__init__(env, check_seed(seed))
 
     def _act(self, obs: FloatArray) -> FloatArray:
         return self._policy(obs, deterministic=True)

@@ -14,6 +14,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from lazyrl._validation import check_seed
 from lazyrl.types import Agent
 
 
@@ -75,16 +76,20 @@ def make_agent(name: str, env: gym.Env | str, seed: int | None = None, **params:
     env : gymnasium.Env or str
         The env (or a registered env id, made with :func:`gymnasium.make`).
     seed : int or None
-        Seeds the agent's random streams.
+        Seeds the agent's random streams (an integer >= 0).
     **params
-        The agent's constructor parameters.
+        The agent's constructor parameters; each is checked by the agent, none is
+        coerced (``k=2.7`` or ``alpha="0.5"`` is refused, naming the parameter).
 
     Raises
     ------
     ValueError
         On an unknown agent or a parameter the agent does not take (the message lists
         the ones it does).
+    TypeError, ValueError
+        On a bad seed or parameter value, naming it, its value and what it accepts.
     """
+    seed = check_seed(seed)
     factory = agent_spec(name).load()
     if isinstance(env, str):
         env = gym.make(env)

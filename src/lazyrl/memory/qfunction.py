@@ -27,11 +27,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from lazyrl._validation import (
+    check_choice,
+    check_int,
+    check_positive,
+    check_real,
+)
 from lazyrl.action_search import DEFAULT_GRAD_STEPS, candidate_grid
 from lazyrl.memory import acting, learning, persistence
 from lazyrl.memory.candidates import StateCandidates
 from lazyrl.memory.index import IntArray, NeighbourIndex
-from lazyrl.memory.kernels import get_kernel
+from lazyrl.memory.kernels import KERNELS, get_kernel
 from lazyrl.memory.learning import INSERT_MODES, BatchUpdateResult, UpdateResult
 from lazyrl.memory.neighbours import Neighbours, coefficients, exact_smoother, neighbours_of
 from lazyrl.memory.scaling import UnitBoxScaler
@@ -39,14 +45,6 @@ from lazyrl.memory.smoothers import SMOOTHERS, predict_linear
 from lazyrl.types import FloatArray
 
 __all__ = ["INSERT_MODES", "BatchUpdateResult", "InstanceQ", "UpdateResult"]
-
-
-def _check_pos(value: Any, name: str, allow_zero: bool = False) -> float:
-    v = float(value)
-    if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise ValueError(f"{name} must be a {'non-negative' if allow_zero else 'positive'} "
-                         f"finite number, got {value!r}")
-    return v
 
 
 class InstanceQ:
@@ -139,33 +137,21 @@ class InstanceQ:
         self._act_scaler = UnitBoxScaler(act_low, act_high)
         self.obs_dim, self.act_dim = self._obs_scaler.dim, self._act_scaler.dim
         self.dim = self.obs_dim + self.act_dim
-        if smoother not in SMOOTHERS:
-            raise ValueError(f"smoother must be one of {SMOOTHERS}, got {smoother!r}")
-        get_kernel(kernel)
-        self.smoother, self.kernel = smoother, kernel
-        self.tau = _check_pos(tau, "tau")
-        if int(k) < 1:
-            raise ValueError(f"k must be >= 1, got {k!r}")
-        self.k = int(k)
-        self.radius = _check_pos(radius, "radius")
-        self.alpha = _check_pos(alpha, "alpha", allow_zero=True)
-        self.epsilon = _check_pos(epsilon, "epsilon", allow_zero=True)
-        self.min_distance = _check_pos(min_distance, "min_distance", allow_zero=True)
-        if self.min_distance > self.radius:
-            raise ValueError(f"min_distance ({min_distance!r}) must not exceed radius "
-                             f"({radius!r}): neighbours are only searched within the radius")
-        self.q0 = float(q0)
-        if not np.isfinite(self.q0):
-            raise ValueError(f"q0 must be finite, got {q0!r}")
-        self.ridge = _check_pos(ridge, "ridge", allow_zero=True)
-        if max_instances is not None and int(max_instances) < 1:
-            raise ValueError(f"max_instances must be None or >= 1, got {max_instances!r}")
-        self.max_instances = None if max_instances is None else int(max_instances)
-        if int(n_grid) < 2 or int(grad_steps) < 0 or int(n_extra) < 0:
-            raise ValueError(f"need n_grid >= 2, grad_steps >= 0, n_extra >= 0; got "
-                             f"{n_grid!r}, {grad_steps!r}, {n_extra!r}")
-        self.n_grid, self.grad_steps, self.n_extra = int(n_grid), int(grad_steps), int(n_extra)
-        self.prior_weight = _check_pos(prior_weight, "prior_weight", allow_zero=True)
+        self.smoother = check_choice(smoother, "smoother", SMOOTHERS)
+        self.kernel = check_choice(kernel, "kernel", tuple(KERNELS))
+        self.tau = check_positive(tau, "tau")
+        self.k = check_int(k, "k", low=1)
+        self.radius = check_positive(radius, "radius")
+        self.alpha = check_positive(alpha, "alpha", allow_zero=True)
+        self.epsilon = check_positive(epsilon, "epsilon", allow_zero=True)
+        self.min_distance = check_real(min_distance, "min_distance", low=0.0, high=self.radius)
+        self.q0 = check_real(q0, "q0")
+        self.ridge = check_positive(ridge, "ridge", allow_zero=True)
+        self.max_instances = check_int(max_instances, "max_instances", low=1, allow_none=True)
+        self.n_grid = check_int(n_grid, "n_grid", low=2)
+        self.grad_steps = check_int(grad_steps, "grad_steps", low=0)
+        self.n_extra = check_int(n_extra, "n_extra", low=0)
+        self.prior_weight = check_positive(prior_weight, "prior_weight", allow_zero=True)
         self.batch_update = learning.check_batch_update(batch_update, smoother)
         self.rng = np.random.default_rng(rng)
         self._r2 = (self.radius * self.tau) ** 2

@@ -32,13 +32,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import expit
 
+from lazyrl._validation import check_bool, check_positive
 from lazyrl.model.estimators import (
     GaussianBank,
     LogisticNode,
     bernoulli_log_pmf,
     gaussian_log_density,
 )
-from lazyrl.model.graph import CompiledGraph, as_batch, as_transitions, check_positive
+from lazyrl.model.graph import CompiledGraph, as_batch, as_transitions
 from lazyrl.model.structure import REWARD, TERMINATED, Structure
 from lazyrl.types import FloatArray
 
@@ -116,20 +117,20 @@ class DPN:
         if not isinstance(structure, Structure):
             raise TypeError(f"structure must be a Structure, got {type(structure).__name__}")
         self.structure = structure
-        self.ridge = check_positive("ridge", ridge)
-        self.learn_variance = bool(learn_variance)
-        self.var_floor = check_positive("var_floor", var_floor)
-        self.logistic_l2 = check_positive("logistic_l2", logistic_l2)
+        self.ridge = check_positive(ridge, "ridge")
+        self.learn_variance = check_bool(learn_variance, "learn_variance")
+        self.var_floor = check_positive(var_floor, "var_floor")
+        self.logistic_l2 = check_positive(logistic_l2, "logistic_l2")
         self._gauss = [n for n in structure.order if structure.node(n).kind == "gaussian"]
         self._bern = [n for n in structure.order if structure.node(n).kind == "bernoulli"]
         if isinstance(noise_var, Mapping):
             unknown = set(noise_var) - set(self._gauss)
             if unknown:
                 raise ValueError(f"noise_var names unknown Gaussian node(s) {sorted(unknown)}")
-            self._prior_var = {n: check_positive(f"noise_var[{n!r}]", noise_var.get(n, 1.0))
+            self._prior_var = {n: check_positive(noise_var.get(n, 1.0), f"noise_var[{n!r}]")
                                for n in self._gauss}
         else:
-            v = check_positive("noise_var", noise_var)
+            v = check_positive(noise_var, "noise_var")
             self._prior_var = dict.fromkeys(self._gauss, v)
         self._g = CompiledGraph(structure)
         self._n_obs, self._n_act = self._g.n_obs, self._g.n_act

@@ -71,15 +71,6 @@ def as_column(value: ArrayLike, n: int, name: str) -> FloatArray:
     return np.broadcast_to(arr.reshape(-1), (n,))
 
 
-def check_positive(name: str, value: Any) -> float:
-    """``value`` as a positive finite float; ``TypeError``/``ValueError`` naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise TypeError(f"{name} must be a number, got {value!r}")
-    if not np.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be positive and finite, got {value!r}")
-    return float(value)
-
-
 def as_transitions(
     obs: ArrayLike, action: ArrayLike, reward: ArrayLike, next_obs: ArrayLike,
     terminated: ArrayLike, n_obs: int, n_act: int,
@@ -207,4 +198,4 @@ class CompiledGraph:
         return phi
 
 
-__all__ = ["CompiledGraph", "as_batch", "as_column", "as_transitions", "check_positive"]
+__all__ = ["CompiledGraph", "as_batch", "as_column", "as_transitions"]

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from lazyrl._validation import check_choice, check_int, check_positive, check_real
 from lazyrl.planning.mcmc import PredecessorSampler, metropolis_hastings
 from lazyrl.types import FloatArray
 
@@ -52,7 +53,7 @@ class RunningGaussian:
         self.low = np.asarray(low, dtype=np.float64).reshape(-1)
         self.high = np.asarray(high, dtype=np.float64).reshape(-1)
         self.range = self.high - self.low
-        self.floor = float(floor)
+        self.floor = check_positive(floor, "floor", allow_zero=True)
         self.n_ = 0
         self._mean = 0.5 * (self.low + self.high)
         self._m2 = np.zeros_like(self._mean)
@@ -100,10 +101,8 @@ class RandomCandidates:
         self.states = RunningGaussian(obs_low, obs_high)
         self.act_low = np.asarray(act_low, dtype=np.float64).reshape(-1)
         self.act_high = np.asarray(act_high, dtype=np.float64).reshape(-1)
-        f = float(uniform_fraction)
-        if not 0.0 <= f <= 1.0:
-            raise ValueError(f"uniform_fraction must lie in [0, 1], got {uniform_fraction!r}")
-        self.uniform_fraction = f
+        self.uniform_fraction = check_real(uniform_fraction, "uniform_fraction", low=0.0,
+                                           high=1.0)
 
     def observe(self, obs: ArrayLike) -> None:
         """Feed a real observed state to the running Gaussian."""
@@ -263,13 +262,12 @@ class Predecessors:
 
     def __init__(self, method: str = "linear", n_chains: int = 4, mh_steps: int = 0,
                  n_burn: int = 20, thin: int = 5) -> None:
-        if method not in PREDECESSOR_METHODS:
-            raise ValueError(f"predecessors must be one of {PREDECESSOR_METHODS}, got {method!r}")
-        if int(n_chains) < 1 or int(mh_steps) < 0:
-            raise ValueError(f"need mcmc_chains >= 1 and mh_steps >= 0, got {n_chains!r}, "
-                             f"{mh_steps!r}")
-        self.method, self.n_chains, self.mh_steps = method, int(n_chains), int(mh_steps)
-        self.n_burn, self.thin = int(n_burn), int(thin)
+        # named as ModelBasedAgent's parameters, which pass straight through
+        self.method = check_choice(method, "predecessors", PREDECESSOR_METHODS)
+        self.n_chains = check_int(n_chains, "mcmc_chains", low=1)
+        self.mh_steps = check_int(mh_steps, "mh_steps", low=0)
+        self.n_burn = check_int(n_burn, "n_burn", low=0)
+        self.thin = check_int(thin, "thin", low=1)
         self._samplers: dict[int, PredecessorSampler] = {}
         self.reset_stats()
 

@@ -21,11 +21,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from lazyrl._validation import check_bool, check_int, check_positive, check_range, describe
 from lazyrl.types import FloatArray
 
 LogTarget = Callable[[FloatArray], FloatArray]
@@ -151,18 +152,11 @@ def adapt_log_scale(log_scale: float, accept_rate: float, iteration: int,
     return log_scale + rate * (iteration + 1.0) ** (-decay) * err
 
 
-def _check_count(name: str, value: Any, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an int, got {value!r}")
-    if value < low:
-        raise ValueError(f"{name} must be >= {low}, got {value}")
-    return int(value)
-
-
 def _check_band(target_accept: tuple[float, float]) -> tuple[float, float]:
-    lo, hi = (float(v) for v in target_accept)
-    if not 0.0 < lo <= hi < 1.0:
-        raise ValueError(f"target_accept must satisfy 0 < low <= high < 1, got {target_accept!r}")
+    lo, hi = check_range(target_accept, "target_accept")
+    if not hi < 1.0:
+        raise ValueError(f"target_accept must be a range (low, high) with 0 < low <= high < 1, "
+                         f"got {describe(target_accept)}")
     return lo, hi
 
 
@@ -215,9 +209,10 @@ def metropolis_hastings(log_target: LogTarget, init: ArrayLike, step: ArrayLike,
     st = np.broadcast_to(np.asarray(step, dtype=np.float64), (d,)).copy()
     if not np.all(np.isfinite(st)) or np.any(st <= 0):
         raise ValueError(f"step must be positive and finite, got {st.tolist()}")
-    n_burn = _check_count("n_burn", n_burn, 0)
-    n_keep = _check_count("n_keep", n_keep, 1)
-    thin = _check_count("thin", thin, 1)
+    n_burn = check_int(n_burn, "n_burn", low=0)
+    n_keep = check_int(n_keep, "n_keep", low=1)
+    thin = check_int(thin, "thin", low=1)
+    adapt = check_bool(adapt, "adapt")
     band = _check_band(target_accept)
 
     lp = _evaluate(log_target, x)
@@ -302,9 +297,7 @@ def widened_sigma(model_sigma: ArrayLike, tau: float, ranges: ArrayLike) -> Floa
     s = _vector(model_sigma, r.size, "model_sigma")
     if np.any(s < 0):
         raise ValueError(f"model_sigma must be >= 0, got {s.tolist()}")
-    if not (isinstance(tau, (int, float, np.floating)) and math.isfinite(tau) and tau > 0):
-        raise ValueError(f"tau must be a positive finite number, got {tau!r}")
-    return np.maximum(s, float(tau) * r)
+    return np.maximum(s, check_positive(tau, "tau") * r)
 
 
 def predecessor_log_target(s_target: ArrayLike, mean_fn: MeanFn, sigma: ArrayLike,
@@ -343,7 +336,7 @@ def predecessor_log_target(s_target: ArrayLike, mean_fn: MeanFn, sigma: ArrayLik
     The paper's §4 target ``p(ψ | s) ∝ p(s | ψ) p(ψ)``; DOMAINS.md §6.5.
     """
     s_t = np.atleast_1d(np.asarray(s_target, dtype=np.float64))
-    od = s_t.size if obs_dim is None else _check_count("obs_dim", obs_dim, 1)
+    od = s_t.size if obs_dim is None else check_int(obs_dim, "obs_dim", low=1)
     s_t = _vector(s_t, od, "s_target")
     sig = _vector(sigma, od, "sigma", positive=True)
     m0 = _vector(prior_mean, od, "prior_mean")
@@ -462,11 +455,9 @@ def sample_predecessors(s: ArrayLike, mean_fn: MeanFn, sigma: ArrayLike, prior_m
     od = s_t.size
     sd0 = _vector(prior_std, od, "prior_std", positive=True)
     low, high = _box(act_low, act_high)
-    n_chains = _check_count("n_chains", n_chains, 1)
-    if not (math.isfinite(step_scale) and step_scale > 0):
-        raise ValueError(f"step_scale must be positive and finite, got {step_scale!r}")
-    if not (math.isfinite(init_noise) and init_noise >= 0):
-        raise ValueError(f"init_noise must be finite and >= 0, got {init_noise!r}")
+    n_chains = check_int(n_chains, "n_chains", low=1)
+    step_scale = check_positive(step_scale, "step_scale")
+    init_noise = check_positive(init_noise, "init_noise", allow_zero=True)
     log_target = predecessor_log_target(s_t, mean_fn, sigma, prior_mean, sd0, low, high, od)
     if step is None:
         st = linearised_step(s_t, mean_fn, sigma, sd0, low, high)
@@ -507,16 +498,14 @@ class PredecessorSampler:
                  init_noise: float = 0.05, adapt: bool = True,
                  target_accept: tuple[float, float] = (0.2, 0.5),
                  warm_start: bool = True) -> None:
-        self.n_chains = _check_count("n_chains", n_chains, 1)
-        self.n_burn = _check_count("n_burn", n_burn, 0)
-        self.n_keep = _check_count("n_keep", n_keep, 1)
-        self.thin = _check_count("thin", thin, 1)
-        if not (math.isfinite(init_noise) and init_noise >= 0):
-            raise ValueError(f"init_noise must be finite and >= 0, got {init_noise!r}")
-        self.init_noise = float(init_noise)
-        self.adapt = bool(adapt)
+        self.n_chains = check_int(n_chains, "n_chains", low=1)
+        self.n_burn = check_int(n_burn, "n_burn", low=0)
+        self.n_keep = check_int(n_keep, "n_keep", low=1)
+        self.thin = check_int(thin, "thin", low=1)
+        self.init_noise = check_positive(init_noise, "init_noise", allow_zero=True)
+        self.adapt = check_bool(adapt, "adapt")
         self.target_accept = _check_band(target_accept)
-        self.warm_start = bool(warm_start)
+        self.warm_start = check_bool(warm_start, "warm_start")
         self.step_scale_ = 1.0
         self.reset_stats()
 

@@ -25,7 +25,9 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from lazyrl.planning.backup import BackupResult, model_backup, pick_actions
+from lazyrl._validation import check_choice, check_int, check_positive, check_real
+from lazyrl.memory.learning import INSERT_MODES
+from lazyrl.planning.backup import NEXT_ACTIONS, BackupResult, model_backup, pick_actions
 from lazyrl.planning.candidates import RandomCandidates
 from lazyrl.types import FloatArray
 
@@ -101,12 +103,19 @@ class Budget:
     """Growth goes on while the last round's largest ``|ΔQ|`` is at least this."""
 
     def __post_init__(self) -> None:
+        # named as ModelBasedAgent's parameters (``seconds`` is its ms_per_step / 1000)
+        checked = {
+            "backups": check_int(self.backups, "backups_per_step", low=0, allow_none=True),
+            "seconds": check_positive(self.seconds, "seconds", allow_zero=True,
+                                      allow_none=True),
+            "max_backups": check_int(self.max_backups, "max_backups_per_step", low=0,
+                                     allow_none=True),
+            "tolerance": check_positive(self.tolerance, "plan_tolerance", allow_zero=True),
+        }
+        for name, value in checked.items():  # numpy scalars become Python ones
+            object.__setattr__(self, name, value)
         if self.backups is None and self.seconds is None:
             raise ValueError("a planning budget needs backups_per_step or ms_per_step")
-        if self.backups is not None and self.backups < 0:
-            raise ValueError(f"backups_per_step must be >= 0, got {self.backups!r}")
-        if self.seconds is not None and not (math.isfinite(self.seconds) and self.seconds >= 0):
-            raise ValueError(f"ms_per_step must be finite and >= 0, got {self.seconds!r}")
         if self.max_backups is not None:
             if self.backups is None or self.max_backups < self.backups:
                 raise ValueError(
@@ -158,19 +167,17 @@ class Planner(abc.ABC):
                  rng: np.random.Generator, batch: int = 1, next_action: str = "cheap",
                  insert: str = "if_no_neighbour", alpha: float | None = None,
                  inserts_per_step: int | None = None) -> None:
-        if int(batch) < 1:
-            raise ValueError(f"batch_backups must be >= 1, got {batch!r}")
+        # the names of ModelBasedAgent's parameters, which pass straight through
         self.memory, self.model, self.candidates = memory, model, candidates
-        self.gamma, self.rng, self.batch = float(gamma), rng, int(batch)
-        self.next_action, self.insert = next_action, insert
-        if alpha is not None and not (math.isfinite(alpha) and 0.0 < alpha <= 1.0):
-            raise ValueError(f"plan_alpha must be None or in (0, 1], got {alpha!r}")
-        self.alpha = alpha
-        if inserts_per_step is not None and (isinstance(inserts_per_step, bool)
-                                             or int(inserts_per_step) < 0):
-            raise ValueError(f"plan_inserts_per_step must be None or an int >= 0, "
-                             f"got {inserts_per_step!r}")
-        self.inserts_per_step = None if inserts_per_step is None else int(inserts_per_step)
+        self.gamma = check_real(gamma, "gamma", low=0.0, high=1.0)
+        self.rng = rng
+        self.batch = check_int(batch, "batch_backups", low=1)
+        self.next_action = check_choice(next_action, "next_action", NEXT_ACTIONS)
+        self.insert = check_choice(insert, "insert", INSERT_MODES)
+        self.alpha = check_real(alpha, "plan_alpha", low=0.0, high=1.0, low_open=True,
+                                allow_none=True)
+        self.inserts_per_step = check_int(inserts_per_step, "plan_inserts_per_step", low=0,
+                                          allow_none=True)
         self._insert_room: int | None = self.inserts_per_step
         self.stats = PlanStats()
         self.last_change_ = np.inf  # largest |ΔQ| of the last round (Budget's growth test)
@@ -273,9 +280,8 @@ class LookaheadPlanner(Planner):
 
     def __init__(self, *args: Any, depth: int = 10, noise: float = 0.1, **kw: Any) -> None:
         super().__init__(*args, **kw)
-        if int(depth) < 1:
-            raise ValueError(f"lookahead_depth must be >= 1, got {depth!r}")
-        self.depth, self.noise = int(depth), float(noise)
+        self.depth = check_int(depth, "lookahead_depth", low=1)
+        self.noise = check_positive(noise, "noise", allow_zero=True)
         self._start: tuple[FloatArray, FloatArray] | None = None
         self._n_traj = 0
 

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from lazyrl._validation import check_int, check_positive
 from lazyrl.types import FloatArray
 
 Cell = tuple[int, ...]
@@ -88,18 +89,9 @@ class CellQueue:
         if cs.ndim > 1 or cs.size == 0 or not np.all(np.isfinite(cs)) or np.any(cs <= 0):
             raise ValueError(f"cell_size must be a positive finite number or vector, "
                              f"got {cell_size!r}")
-        if isinstance(capacity, bool) or not isinstance(capacity, (int, np.integer)):
-            raise TypeError(f"capacity must be an int, got {capacity!r}")
-        if capacity < 1:
-            raise ValueError(f"capacity must be >= 1, got {capacity}")
-        if not isinstance(threshold, (int, float, np.floating, np.integer)) or isinstance(
-                threshold, bool):
-            raise TypeError(f"threshold must be a number, got {threshold!r}")
-        if not math.isfinite(threshold) or threshold < 0:
-            raise ValueError(f"threshold must be finite and >= 0, got {threshold!r}")
         self.cell_size = cs
-        self.capacity = int(capacity)
-        self.threshold = float(threshold)
+        self.capacity = check_int(capacity, "capacity", low=1)
+        self.threshold = check_positive(threshold, "threshold", allow_zero=True)
         self._dim: int | None = None
         self._half = 0
         self._powers = np.zeros(0)
@@ -298,9 +290,7 @@ class CellQueue:
         points : (b, d) array
         priorities : (b,) array, non-increasing
         """
-        if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 0:
-            raise ValueError(f"size must be an int >= 0, got {size!r}")
-        b = min(int(size), len(self._entries))
+        b = min(check_int(size, "size", low=0), len(self._entries))
         rows = []
         prs = np.empty(b)
         for j in range(b):

@@ -35,12 +35,18 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from lazyrl._validation import check_bool, check_choice, check_int, check_real, describe
 from lazyrl.model import MeanNext
 from lazyrl.planning.backup import bellman_target, pick_actions
 from lazyrl.planning.candidates import Predecessors, inside_box
 from lazyrl.planning.mcmc import widened_sigma
 from lazyrl.planning.planners import Planner, RealStep
-from lazyrl.planning.priority import priority_terms, q_change_term, smoothed_values
+from lazyrl.planning.priority import (
+    MODEL_TERMS,
+    priority_terms,
+    q_change_term,
+    smoothed_values,
+)
 from lazyrl.planning.queue import CellQueue
 from lazyrl.types import FloatArray
 
@@ -143,21 +149,23 @@ class PrioritizedPlanner(Planner):
                  random_share: float = 0.0, own_change: bool = False, n_neighbours: int = 20,
                  fallback: bool = True, **kw: Any) -> None:
         super().__init__(*args, **kw)
-        if int(verify) < 1 or int(verify_passes) < 1:
-            raise ValueError(f"verify and verify_passes must be >= 1, got {verify!r}, "
-                             f"{verify_passes!r}")
-        self.verify, self.verify_passes, self.pipeline = int(verify), int(verify_passes), \
-            bool(pipeline)
-        self.n_random, self.n_predecessors = int(n_random), int(n_predecessors)
-        self.random_share = float(random_share)
-        self.fallback = bool(fallback)
-        self.own_change, self.n_neighbours = bool(own_change), int(n_neighbours)
-        if not 0.0 <= self.random_share <= 1.0:
-            raise ValueError(f"random_share must lie in [0, 1], got {random_share!r}")
+        self.verify = check_int(verify, "verify", low=1)
+        self.verify_passes = check_int(verify_passes, "verify_passes", low=1)
+        self.pipeline = check_bool(pipeline, "pipeline")
+        self.n_random = check_int(n_random, "n_random", low=0)
+        self.n_predecessors = check_int(n_predecessors, "n_predecessors", low=0)
+        self.random_share = check_real(random_share, "random_share", low=0.0, high=1.0)
+        self.fallback = check_bool(fallback, "fallback")
+        self.own_change = check_bool(own_change, "own_change")
+        self.n_neighbours = check_int(n_neighbours, "n_neighbours", low=1)
+        if predecessors is not None and not isinstance(predecessors, Predecessors):
+            raise TypeError(f"predecessors must be None or a Predecessors, got "
+                            f"{describe(predecessors)}")
         self.predecessors = predecessors if predecessors is not None else Predecessors()
         self.queue = CellQueue(0.5 * self.memory.tau if cell_size is None else cell_size,
                                queue_capacity, queue_threshold)
-        self.model_term, self.n_score_samples = model_term, int(n_score_samples)
+        self.model_term = check_choice(model_term, "model_term", MODEL_TERMS)
+        self.n_score_samples = check_int(n_score_samples, "n_score_samples", low=1)
         self._scaler = self.memory.scaler
         self._od, self._ad = self.memory.obs_dim, self.memory.act_dim
         self._reach2 = (self.memory.radius * self.memory.tau) ** 2
