@@ -97,6 +97,23 @@ def test_bad_expressions_raise_naming_expression_and_part(expr, offending):
     assert offending in message
 
 
+@pytest.mark.parametrize("constant", ["9" * 400, "-" + "1" * 320, "1e999", "2e308"])
+def test_constants_beyond_float64_name_the_expression(constant):
+    """A 400-digit integer raised OverflowError while compiling; 1e999 parsed as inf."""
+    expr = f"x * {constant} + v"
+    for build in (lambda: compile_feature(expr, VARS), lambda: parse_expression(expr, VARS),
+                  lambda: FeatureProgram(VARS).add(expr)):
+        with pytest.raises(ValueError) as info:
+            build()
+        message = str(info.value)
+        assert message.startswith(f"feature {repr(expr)[:20]}"), message  # names it
+        assert "is not a finite float64 number" in message
+        assert constant.lstrip("-")[:20] in message
+    # the largest finite constants still compile, and evaluate
+    f = compile_feature("x * 1.7e308 + 1" + "0" * 300, VARS)
+    assert np.isfinite(f({"x": np.array([0.5])})).all()
+
+
 def test_overlong_expression_is_refused():
     with pytest.raises(ValueError, match="longer than"):
         parse_expression("x" + "+x" * 1500, VARS)

@@ -295,6 +295,18 @@ def _check(node: ast.AST, expr: str, allowed: frozenset[str]) -> None:
     if isinstance(node, ast.Constant):
         if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
             raise bad("the constant")
+        # every constant becomes a float64: a 400-digit integer overflows (OverflowError
+        # when compiled) and 1e999 parses as inf, which would poison every fit with it
+        try:
+            finite = math.isfinite(float(node.value))
+        except OverflowError:
+            finite = False
+        if not finite:
+            text = ast.get_source_segment(expr.strip(), node) or _source(node)
+            raise ValueError(
+                f"feature {_short(expr)}: the constant {_short(text)} is not a finite "
+                "float64 number (its magnitude must stay below about 1.8e308)"
+            )
         children = []
     elif isinstance(node, ast.Name):
         if node.id in FUNCTIONS:
