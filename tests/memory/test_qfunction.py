@@ -390,3 +390,32 @@ def test_bad_arguments_raise():
         mem.predict(np.zeros(2), np.zeros(1))
     with pytest.raises(ValueError, match="target must be finite"):
         mem.update(np.zeros(3), np.zeros(1), np.nan)
+
+
+def test_a_capped_memory_refuses_bulk_loads_past_its_cap():
+    """add_instances and from_state_dict stored 1000 instances under a cap of 100."""
+    rng = np.random.default_rng(11)
+    psi = np.column_stack([rng.uniform(OBS_LO, OBS_HI, size=(1000, 3)),
+                           rng.uniform(-1, 1, 1000)])
+    capped = InstanceQ(OBS_LO, OBS_HI, ACT_LO, ACT_HI, max_instances=100)
+    with pytest.raises(ValueError, match=r"adding 1000 instances to a memory holding 0 would "
+                                         r"exceed its cap max_instances=100; add at most 100"):
+        capped.add_instances(psi, np.zeros(1000))
+    assert capped.n_instances == 0  # nothing stored
+    capped.add_instances(psi[:60], np.zeros(60))
+    with pytest.raises(ValueError, match=r"holding 60 would exceed .* add at most 40"):
+        capped.add_instances(psi[60:101], np.zeros(41))
+    capped.add_instances(psi[60:100], np.ones(40))  # up to the cap exactly
+    assert capped.n_instances == 100
+    # a state dict edited to hold more than its own cap is refused ...
+    free = InstanceQ(OBS_LO, OBS_HI, ACT_LO, ACT_HI)
+    free.add_instances(psi, np.zeros(1000))
+    state = free.state_dict()
+    state["config"]["max_instances"] = 100
+    with pytest.raises(ValueError, match="exceed its cap max_instances=100"):
+        InstanceQ.from_state_dict(state)
+    # ... one written by a capped memory always loads
+    again = InstanceQ.from_state_dict(capped.state_dict())
+    assert again.n_instances == 100 and again.max_instances == 100
+    with pytest.raises(ValueError, match="state must be a dict with 'config'"):
+        InstanceQ.from_state_dict({"points": [], "values": []})

@@ -32,6 +32,7 @@ from lazyrl._validation import (
     check_int,
     check_positive,
     check_real,
+    describe,
 )
 from lazyrl.action_search import DEFAULT_GRAD_STEPS, candidate_grid
 from lazyrl.memory import acting, learning, persistence
@@ -436,17 +437,41 @@ class InstanceQ:
     @classmethod
     def from_state_dict(cls, state: dict[str, Any],
                         rng: np.random.Generator | int | None = None) -> InstanceQ:
-        """Rebuild a memory from :meth:`state_dict` (ids are renumbered 0..n−1)."""
+        """Rebuild a memory from :meth:`state_dict` (ids are renumbered 0..n−1).
+
+        Every setting is checked as by the constructor, the points and values as by
+        :meth:`add_instances`: a state holding more instances than its ``max_instances``
+        is refused (no state dict written by a capped memory does).
+
+        Raises
+        ------
+        TypeError, ValueError
+            Naming what is missing or wrong.
+        """
+        if not isinstance(state, dict) or not {"config", "points", "values"} <= set(state):
+            raise ValueError("state must be a dict with 'config', 'points' and 'values' (from "
+                             f"InstanceQ.state_dict), got {describe(state)}")
         cfg = dict(state["config"])
-        lows = (cfg.pop("obs_low"), cfg.pop("obs_high"), cfg.pop("act_low"), cfg.pop("act_high"))
+        bounds = ("obs_low", "obs_high", "act_low", "act_high")
+        missing = [k for k in bounds if k not in cfg]
+        if missing:
+            raise ValueError(f"state['config'] lacks {missing}")
+        lows = tuple(cfg.pop(k) for k in bounds)
         mem = cls(*lows, **cfg, rng=rng)
         mem.add_instances(np.asarray(state["points"]), np.asarray(state["values"]), scaled=True)
         return mem
 
     def add_instances(self, psi: ArrayLike, values: ArrayLike, *, scaled: bool = False) -> IntArray:
-        """Store many instances at once (no novelty test, no cap): one tree per index.
+        """Store many instances at once (no novelty test): one tree per index.
 
         ``psi (n, obs_dim + act_dim)`` in original units (or unit-box units when ``scaled``).
+        A batch that would take a capped memory past ``max_instances`` is refused, before
+        anything is stored (:func:`lazyrl.memory.persistence.add_instances` says why).
+
+        Raises
+        ------
+        ValueError
+            On bad points or values, or a batch past the cap.
         """
         return persistence.add_instances(self, psi, values, scaled)
 
