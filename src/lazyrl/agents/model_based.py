@@ -257,7 +257,7 @@ exploration_decay, exploration_min_scale
             "next_action": next_action, "alpha": plan_alpha,
             "inserts_per_step": plan_inserts_per_step}
         if planner == "lookahead":
-            common["depth"] = ints["lookahead_depth"]
+            common.update(depth=ints["lookahead_depth"], state_box=self._obs_box)
         elif planner == "prioritized":
             common.update(
                 n_random=ints["n_random"], n_predecessors=ints["n_mcmc"],

@@ -48,6 +48,14 @@ from numpy.typing import NDArray
 
 from lazyrl.types import FloatArray
 
+SCALE_FLOOR = 10.0 * float(np.finfo(np.float64).eps)
+"""Features whose root mean square is below this (about 2.2e-15) are numerically zero: the
+ridge is not scaled to them (their scale counts as 1), as scikit-learn's scalers leave such
+features unscaled. Scaled to them, the unit-free ridge let θ grow as 1/scale: one real
+transition whose x1 was 1e-113 gave coefficients of 5e111, and the model's means at
+ordinary states overflowed to inf and NaN in the planner's backups. Every feature of the
+shipped structures has a far larger scale, so their fits are unchanged."""
+
 
 def qr_update(r: FloatArray, rows: FloatArray) -> FloatArray:
     """Absorb new rows into stacked triangular factors: ``R' = qr([R; rows])``.
@@ -71,8 +79,8 @@ def solve_factor(r: FloatArray, ridge: float, n: int) -> tuple[FloatArray, Float
     """Return the scaled-ridge solution and the residual sum of squares from data factors.
 
     Solves ``min ‖Φθ − y‖² + λ Σ_j s_j² θ_j²`` with ``s_j² = Σφ_j²/n`` (each feature's mean
-    square; 1 for the bias and for an all-zero feature), by one QR of
-    ``[R_Φ S⁻¹, R_y; √λ I, 0]`` for ``β = Sθ``.
+    square; 1 for the bias and for a feature whose root mean square is below
+    :data:`SCALE_FLOOR`), by one QR of ``[R_Φ S⁻¹, R_y; √λ I, 0]`` for ``β = Sθ``.
 
     Parameters
     ----------
@@ -92,7 +100,7 @@ def solve_factor(r: FloatArray, ridge: float, n: int) -> tuple[FloatArray, Float
     k, q, _ = r.shape
     p = q - 1
     scale = np.sqrt(np.einsum("kij,kij->kj", r[:, :, :p], r[:, :, :p]) / n)
-    scale[scale == 0.0] = 1.0
+    scale[scale < SCALE_FLOOR] = 1.0
     aug = np.zeros((k, q + p, q))
     aug[:, :q, :p] = r[:, :, :p] / scale[:, None, :]
     aug[:, :q, p] = r[:, :, p]
@@ -247,6 +255,7 @@ def bernoulli_log_pmf(y: FloatArray, logit: FloatArray) -> FloatArray:
 
 
 __all__ = [
+    "SCALE_FLOOR",
     "GaussianBank",
     "LogisticNode",
     "bernoulli_log_pmf",

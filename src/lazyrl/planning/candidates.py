@@ -24,7 +24,7 @@ UseMCMCForPsi(state)``:
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -211,13 +211,59 @@ def linearised_predecessors(
     lam = jt_s @ jac + np.diag(p0)[None]
     resid = t - mu0 + np.einsum("bod,bd->bo", jac, psi0)
     eta = np.einsum("bdo,bo->bd", jt_s, resid) + p0 * m0
-    chol = np.linalg.cholesky(lam)
-    mean = np.linalg.solve(lam, eta[..., None])[..., 0]
+    try:
+        chol, mean, cov = _posterior(lam, eta)
+        usable = _usable(chol, mean, cov)
+    except np.linalg.LinAlgError:
+        usable = False
+    if not usable:
+        chol, mean, cov = _prior_where_degenerate(lam, eta, p0, m0)
     eps = rng.standard_normal((b, d, n_per_target))
     draws = mean[:, :, None] + np.linalg.solve(np.swapaxes(chol, 1, 2), eps)  # (b, d, n)
     psi = np.swapaxes(draws, 1, 2).reshape(b * n_per_target, d)
-    post_std = np.sqrt(np.diagonal(np.linalg.inv(lam), axis1=1, axis2=2)).mean(axis=0)
+    post_std = np.sqrt(np.diagonal(cov, axis1=1, axis2=2)).mean(axis=0)
     return psi[:, :od], _reflect(psi[:, od:], lo, hi), post_std
+
+
+def _usable(chol: FloatArray, mean: FloatArray, cov: FloatArray) -> bool:
+    """Whether a computed posterior is one: finite, with positive variances."""
+    return bool(np.all(np.isfinite(chol)) and np.all(np.isfinite(mean))
+                and np.all(np.isfinite(cov)) and np.all(np.diagonal(cov, axis1=-2, axis2=-1) > 0))
+
+
+def _posterior(lam: FloatArray, eta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Cholesky factor, mean ``Λ⁻¹η`` and covariance ``Λ⁻¹`` of Gaussians in natural form,
+    batched ``(b, d, d)``, ``(b, d)``, ``(b, d, d)``; ``LinAlgError`` if a Λ is not
+    numerically positive definite."""
+    chol = np.linalg.cholesky(lam)
+    mean = np.linalg.solve(lam, eta[..., None])[..., 0]
+    return cast(FloatArray, chol), cast(FloatArray, mean), cast(FloatArray, np.linalg.inv(lam))
+
+
+def _prior_where_degenerate(lam: FloatArray, eta: FloatArray, p0: FloatArray, m0: FloatArray
+                            ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`_posterior` target by target, with the prior for each target where it fails.
+
+    ``Λ = JᵀΣ⁻¹J + P₀`` is positive definite in exact arithmetic, but a model fitted to a
+    handful of transitions can have a Jacobian so large that ``JᵀΣ⁻¹J`` (of rank at most
+    ``obs_dim < d``) swamps ``P₀`` in floating point, or overflows: one real step from
+    ``(0, 0)`` to ``(1, 1e-113)`` gave the generic structure coefficients of 5e111 and a
+    failed Cholesky factorisation, one to ``(0.002, 2e-16)`` a singular Λ. Such a
+    linearisation says nothing usable, so those targets' predecessors come from the prior
+    ``N(m₀, P₀⁻¹)``; the others keep their posterior.
+    """
+    b, d = eta.shape
+    chol, mean, cov = np.empty((b, d, d)), np.empty((b, d)), np.empty((b, d, d))
+    for i in range(b):
+        try:
+            c, m, v = _posterior(lam[i][None], eta[i][None])
+            if _usable(c, m, v):
+                chol[i], mean[i], cov[i] = c[0], m[0], v[0]
+                continue
+        except np.linalg.LinAlgError:
+            pass
+        chol[i], mean[i], cov[i] = np.diag(np.sqrt(p0)), m0, np.diag(1.0 / p0)
+    return chol, mean, cov
 
 
 def _multi_target_log_density(targets: FloatArray, mean_fn: Any, sigma: FloatArray,

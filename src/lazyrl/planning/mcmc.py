@@ -465,6 +465,16 @@ def sample_predecessors(s: ArrayLike, mean_fn: MeanFn, sigma: ArrayLike, prior_m
         st = _vector(step, od + low.size, "step", positive=True)
     init = np.concatenate([s_t + init_noise * sd0 * rng.standard_normal((n_chains, od)),
                            rng.uniform(low, high, size=(n_chains, low.size))], axis=1)
+    step_ok = bool(np.all(np.isfinite(st)) and np.all(st > 0))
+    lp0 = _evaluate(log_target, init) if step_ok else np.full(n_chains, -np.inf)
+    if not np.all(np.isfinite(lp0)):
+        # A model fitted to a handful of extreme transitions can predict so far from the
+        # target that the likelihood underflows to zero at a start point (or make the
+        # linearised step infinite): the chains cannot start. Their start points — the
+        # target plus noise, uniform actions — stand in for the samples, none accepted.
+        n_keep = check_int(n_keep, "n_keep", low=1)
+        return MCMCResult(np.repeat(init, n_keep, axis=0), np.repeat(lp0, n_keep), 0.0,
+                          math.nan, np.where(np.isfinite(st) & (st > 0), st, 1.0), 1.0)
     return metropolis_hastings(log_target, init, step_scale * st, rng, n_burn=n_burn,
                                n_keep=n_keep, thin=thin, adapt=adapt,
                                target_accept=target_accept)

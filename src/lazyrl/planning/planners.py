@@ -25,7 +25,13 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from lazyrl._validation import check_choice, check_int, check_positive, check_real
+from lazyrl._validation import (
+    as_finite_vector,
+    check_choice,
+    check_int,
+    check_positive,
+    check_real,
+)
 from lazyrl.memory.learning import INSERT_MODES
 from lazyrl.planning.backup import NEXT_ACTIONS, BackupResult, model_backup, pick_actions
 from lazyrl.planning.candidates import RandomCandidates
@@ -276,12 +282,30 @@ class LookaheadPlanner(Planner):
     depth : int
         Simulated steps per trajectory (N).
     noise : float
+    state_box : (low, high) of (obs_dim,) arrays, optional
+        Every simulated state is clipped into this box (the agent passes the box it clips
+        real observations into: no simulated state should lie where no real one can).
+        Without it a model fitted to a few transitions can blow a trajectory up: with
+        quadratic features each step squares the state, and two real steps from
+        ``(0, 0.25)`` to ``(1, 174)`` sent a 10-step trajectory to ``inf`` (and the
+        backups' targets to NaN) on the generic structure.
     """
 
-    def __init__(self, *args: Any, depth: int = 10, noise: float = 0.1, **kw: Any) -> None:
+    state_box: tuple[FloatArray, FloatArray] | None = None  # what older checkpoints read
+
+    def __init__(self, *args: Any, depth: int = 10, noise: float = 0.1,
+                 state_box: tuple[Any, Any] | None = None, **kw: Any) -> None:
         super().__init__(*args, **kw)
         self.depth = check_int(depth, "lookahead_depth", low=1)
         self.noise = check_positive(noise, "noise", allow_zero=True)
+        if state_box is not None:
+            od = self.memory.obs_dim
+            low = as_finite_vector(state_box[0], od, "state_box low")
+            high = as_finite_vector(state_box[1], od, "state_box high")
+            if np.any(high < low):
+                raise ValueError(f"state_box needs low <= high, got {low.tolist()}, "
+                                 f"{high.tolist()}")
+            self.state_box = (low, high)
         self._start: tuple[FloatArray, FloatArray] | None = None
         self._n_traj = 0
 
@@ -308,6 +332,9 @@ class LookaheadPlanner(Planner):
         for _ in range(depth):
             out = self.model.mean_next(s, a)
             nxt = np.atleast_2d(out[0])
+            if self.state_box is not None:
+                nxt = np.clip(nxt, *self.state_box)
+                out = (nxt, out[1], out[2])
             a_next = pick_actions(self.memory, nxt, self.next_action)
             noisy = np.arange(b) + self._n_traj > 0
             a_next = np.where(noisy[:, None], np.clip(
