@@ -120,7 +120,9 @@ def test_the_file_is_json_and_npy_that_numpy_reads_without_pickle(tmp_path: Path
     assert document["agent"] == "kr-q" and document["seed"] == 0
     assert document["lazyrl_version"] == lazyrl.__version__
     info = checkpoint_info(path)
-    assert "state" not in info and info["n_trials"] == 2
+    assert "state" not in info and info["n_trials"] == 2 and info["config"] == {}
+    ps, _ = _learned("ps", trials=1)
+    assert checkpoint_info(ps.save(tmp_path / "ps.ckpt"))["config"] == {"backups_per_step": 3}
     # the random streams are plain JSON: the bit generator's name and state
     text = json.dumps(document["state"])
     assert '"bit_generator": "PCG64"' in text

@@ -70,7 +70,6 @@ def test_defaults_and_derived_values():
     [
         (dict(trials=0), "trials"),
         (dict(seeds=-1), "seeds"),
-        (dict(seeds=True), "seeds"),
         (dict(eval_every=0), "eval_every"),
         (dict(seed_values=(1, 2)), "seed_values"),
         (dict(name="bad name/"), "experiment name"),
@@ -81,6 +80,13 @@ def test_defaults_and_derived_values():
 )
 def test_invalid_experiments_raise_value_error_naming_the_problem(change, message):
     with pytest.raises(ValueError, match=message):
+        _config(**change)
+
+
+@pytest.mark.parametrize("change", [dict(seeds=True), dict(trials=2.0), dict(seeds="3")])
+def test_counts_of_the_wrong_kind_raise_type_error_naming_them(change):
+    (name,) = change
+    with pytest.raises(TypeError, match=f"{name} must be an integer >= 1, got"):
         _config(**change)
 
 

@@ -23,7 +23,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from lazyrl._validation import as_finite_vector, check_bool, check_int, check_real, describe
+from lazyrl._validation import (
+    as_finite_vector,
+    check_bool,
+    check_int,
+    check_real,
+    check_seed,
+    describe,
+)
 from lazyrl.types import FloatArray, TrialCallback, TrialStats
 
 
@@ -59,7 +66,7 @@ class BaseAgent(abc.ABC):
         self.act_dim = int(self.action_space.shape[0])
         self.action_low: FloatArray = self.action_space.low.astype(np.float64)
         self.action_high: FloatArray = self.action_space.high.astype(np.float64)
-        self.seed = seed
+        self.seed = check_seed(seed)
         env_stream, agent_stream, self._spare_stream = np.random.SeedSequence(seed).spawn(3)
         self._env_seed = int(env_stream.generate_state(1)[0])
         self.rng = np.random.default_rng(agent_stream)

@@ -94,7 +94,10 @@ def make_agent(name: str, env: gym.Env | str, seed: int | None = None, **params:
     if isinstance(env, str):
         env = gym.make(env)
     _check_params(name, factory, params)
-    return factory(env, seed=seed, **params)
+    agent = factory(env, seed=seed, **params)
+    # what the agent was made with, for its checkpoints' metadata (docs/checkpoints.md)
+    setattr(agent, "make_params_", dict(params))  # noqa: B010 (Agent is a Protocol)
+    return agent
 
 
 def _check_params(name: str, factory: Callable[..., Any], params: dict[str, Any]) -> None:

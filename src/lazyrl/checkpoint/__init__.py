@@ -13,6 +13,7 @@ code. Checkpoints from lazyrl 0.1 were pickles; :func:`convert_pickle_checkpoint
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import os
 import platform
 from pathlib import Path
@@ -92,10 +93,6 @@ def _document(agent: Any) -> tuple[dict[str, Any], list[np.ndarray]]:
     import lazyrl
 
     tree, arrays = encode(agent)
-    config = getattr(agent, "make_params_", None)
-    config_tree, config_arrays = encode(config if config is not None else {}, "make_params_")
-    if config_arrays:  # settings are small: keep them readable in the JSON
-        config_tree = None
     return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -106,10 +103,23 @@ def _document(agent: Any) -> tuple[dict[str, Any], list[np.ndarray]]:
         "agent": agent_name(agent),
         "class": class_name(type(agent)),
         "seed": agent.seed if isinstance(agent.seed, int) else None,
-        "config": config_tree,
+        "config": _readable_config(getattr(agent, "make_params_", None)),
         "n_trials": len(getattr(agent, "history_", [])),
         "state": tree,
     }, arrays
+
+
+def _readable_config(params: Any) -> Any:
+    """``make_agent``'s keyword arguments as plain JSON for a reader of the file, or, when
+    they hold more than JSON (a structure, an array), as a state tree without arrays; the
+    agent's state holds them in full either way."""
+    if params is None:
+        return None
+    try:
+        return json.loads(json.dumps(params, allow_nan=False))
+    except (TypeError, ValueError):
+        tree, arrays = encode(params, "make_params_")
+        return None if arrays else tree
 
 
 def save_agent(agent: Any, path: str | os.PathLike[str]) -> Path:

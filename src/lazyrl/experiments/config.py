@@ -18,6 +18,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
+from lazyrl._validation import check_int
+
 _LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+@-]*$")
 DEFAULT_EVAL_SEEDS: tuple[int, ...] = (1000, 1001, 1002, 1003, 1004)
 """Evaluation env seeds when an env gives neither starts nor seeds (DOMAINS.md §8.4)."""
@@ -41,10 +43,8 @@ def _check_label(value: Any, what: str) -> str:
 
 
 def _check_count(value: Any, what: str, *, allow_none: bool = False) -> None:
-    if value is None and allow_none:
-        return
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{what} must be a positive integer, got {value!r}")
+    if not (allow_none and value is None):
+        check_int(value, what, low=1)
 
 
 def _params(value: Any, what: str) -> dict[str, Any]:
