@@ -20,9 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from lazyrl._validation import (
-    check_bool,
     check_choice,
-    check_in_box,
     check_real,
     check_seed,
 )
@@ -95,8 +93,6 @@ n_grid, grad_steps, prior_weight, n_extra
     1000 widths of ``obs_bounds`` beyond them) before the memory or the model sees them.
     """
 
-    _obs_box: tuple[FloatArray, FloatArray] | None = None
-
     def __init__(
         self,
         env: gym.Env,
@@ -161,43 +157,6 @@ n_grid, grad_steps, prior_weight, n_extra
         self.n_updates_ = 0
         self.n_inserts_ = 0
         self._reset_trial_counters()
-
-    def _check_obs(self, obs: Any, name: str = "observation") -> FloatArray:
-        if self._obs_box is None:  # an agent saved before the box existed
-            self._obs_box = observation_box(self.observation_space, self.obs_low, self.obs_high)
-        return np.clip(super()._check_obs(obs, name), *self._obs_box)
-
-    def check_transition(
-        self,
-        obs: Any,
-        action: Any,
-        reward: Any,
-        next_obs: Any,
-        terminated: Any,
-        next_action: Any,
-    ) -> tuple[FloatArray, FloatArray, float, FloatArray, bool, FloatArray | None]:
-        """Validate one transition as :meth:`update` takes it; nothing is changed.
-
-        Observations as :meth:`predict` takes them (clipped into the observation box),
-        actions of shape ``(act_dim,)`` inside the action box (up to float32 rounding:
-        the agent's own actions always are), a finite real reward and a bool
-        ``terminated``; ``next_action`` may be ``None`` only when the step terminated or
-        is not bootstrapped.
-
-        Raises
-        ------
-        TypeError, ValueError
-            Naming the argument and the bad value.
-        """
-        return (
-            self._check_obs(obs, "obs"),
-            check_in_box(action, self.action_low, self.action_high, "action"),
-            check_real(reward, "reward"),
-            self._check_obs(next_obs, "next_obs"),
-            check_bool(terminated, "terminated"),
-            None if next_action is None else check_in_box(
-                next_action, self.action_low, self.action_high, "next_action"),
-        )
 
     def _reset_trial_counters(self) -> None:
         self._trial_updates = 0

@@ -31,8 +31,6 @@ import gymnasium as gym
 import numpy as np
 
 from lazyrl._validation import (
-    check_bool,
-    check_in_box,
     check_int,
     check_positive,
     check_real,
@@ -197,8 +195,6 @@ class NeuralQ(SarsaAgent):
     lie in the observation space.
     """
 
-    _obs_box: tuple[FloatArray, FloatArray] | None = None
-
     def __init__(
         self,
         env: gym.Env,
@@ -243,37 +239,6 @@ class NeuralQ(SarsaAgent):
         self._trial_updates = 0
         self._trial_abs_td = 0.0
         self._trial_sigma = float(np.mean(self.exploration.sigma))
-
-    # -- validation -------------------------------------------------------------
-
-    def _check_obs(self, obs: Any, name: str = "observation") -> FloatArray:
-        if self._obs_box is None:  # an agent saved before the box existed
-            self._obs_box = observation_box(self.observation_space, self.obs_low, self.obs_high)
-        return np.clip(super()._check_obs(obs, name), *self._obs_box)
-
-    def check_transition(
-        self,
-        obs: Any,
-        action: Any,
-        reward: Any,
-        next_obs: Any,
-        terminated: Any,
-        next_action: Any,
-    ) -> tuple[FloatArray, FloatArray, float, FloatArray, bool, FloatArray | None]:
-        """Validate one transition as :meth:`update` takes it; nothing is changed.
-
-        As :meth:`InstanceSarsa.check_transition
-        <lazyrl.agents.instance_sarsa.InstanceSarsa.check_transition>`.
-        """
-        return (
-            self._check_obs(obs, "obs"),
-            check_in_box(action, self.action_low, self.action_high, "action"),
-            check_real(reward, "reward"),
-            self._check_obs(next_obs, "next_obs"),
-            check_bool(terminated, "terminated"),
-            None if next_action is None else check_in_box(
-                next_action, self.action_low, self.action_high, "next_action"),
-        )
 
     # -- the Q-function ---------------------------------------------------------
 
