@@ -16,6 +16,13 @@ from gymnasium.envs.registration import register, registry
 
 from lazyrl.agents import BaseAgent, register_agent
 from lazyrl.envs import LazyEnv
+from lazyrl.experiments import (
+    AgentConfig,
+    EnvConfig,
+    EvalConfig,
+    ExperimentConfig,
+    ReferenceConfig,
+)
 
 DRIFT_ID = "lazyrl-test/Drift-v0"
 
@@ -102,3 +109,28 @@ def install() -> None:
     if DRIFT_ID not in registry:
         register(id=DRIFT_ID, entry_point=Drift, max_episode_steps=15)
     register_agent("steady", Steady, "test agent: -level·sign(x) plus noise")
+
+
+def drift_config(**kw: Any) -> ExperimentConfig:
+    """The experiment most runner tests use: ``Drift`` from two starts, evaluated against
+    and drawn beside the ``steady`` reference, a ``steady`` and a ``random`` agent, 3 trials
+    of 2 seeds (``kw`` overrides any field)."""
+    base: dict[str, Any] = dict(
+        name="drift",
+        envs=(
+            EnvConfig(
+                DRIFT_ID,
+                start_states=((0.4,), (-0.3,)),
+                evaluation=EvalConfig(
+                    starts=((0.5,), (-0.5,)), reference=ReferenceConfig("steady", {"level": 1.0})
+                ),
+                reference_lines=(ReferenceConfig("steady", {"level": 1.0}, label="best"),),
+            ),
+        ),
+        agents=(AgentConfig("steady", "steady", {"level": 0.3}), AgentConfig("random", "random")),
+        trials=3,
+        seeds=2,
+        eval_every=2,
+    )
+    base.update(kw)
+    return ExperimentConfig(**base)

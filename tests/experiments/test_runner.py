@@ -8,14 +8,12 @@ import shutil
 
 import lazyrl_testkit
 import pytest
-from lazyrl_testkit import DRIFT_ID, install
+from lazyrl_testkit import DRIFT_ID, drift_config, install
 
 from lazyrl.experiments import (
     AgentConfig,
     EnvConfig,
-    EvalConfig,
     ExperimentConfig,
-    ReferenceConfig,
     catalog,
     plot_run,
     register_experiment,
@@ -29,28 +27,6 @@ from lazyrl.experiments.runner import RunFailedError
 def _kit(monkeypatch):
     install()
     monkeypatch.setattr(catalog, "_EXPERIMENTS", dict(catalog._EXPERIMENTS))
-
-
-def _drift(**kw) -> ExperimentConfig:
-    base = dict(
-        name="drift",
-        envs=(
-            EnvConfig(
-                DRIFT_ID,
-                start_states=((0.4,), (-0.3,)),
-                evaluation=EvalConfig(
-                    starts=((0.5,), (-0.5,)), reference=ReferenceConfig("steady", {"level": 1.0})
-                ),
-                reference_lines=(ReferenceConfig("steady", {"level": 1.0}, label="best"),),
-            ),
-        ),
-        agents=(AgentConfig("steady", "steady", {"level": 0.3}), AgentConfig("random", "random")),
-        trials=3,
-        seeds=2,
-        eval_every=2,
-    )
-    base.update(kw)
-    return ExperimentConfig(**base)
 
 
 def _pendulum(**kw) -> ExperimentConfig:
@@ -73,8 +49,8 @@ def _without_wall(path):
 
 
 def test_run_folder_holds_every_file_and_column(tmp_path):
-    register_experiment("drift", _drift(), analysis=lazyrl_testkit.analysis)
-    run = run_experiment(_drift(), out=tmp_path / "run", jobs=1)
+    register_experiment("drift", drift_config(), analysis=lazyrl_testkit.analysis)
+    run = run_experiment(drift_config(), out=tmp_path / "run", jobs=1)
     names = {p.name for p in run.iterdir()}
     assert {
         "config.json",
@@ -124,19 +100,19 @@ def test_run_folder_holds_every_file_and_column(tmp_path):
     ]
     assert summary["errors"] == []
     meta = json.loads((run / "config.json").read_text())
-    assert ExperimentConfig.from_dict(meta["config"]) == _drift()
+    assert ExperimentConfig.from_dict(meta["config"]) == drift_config()
     assert meta["run"]["seeds"] == [0, 1] and meta["run"]["quick"] is False
 
 
 def test_same_seed_same_trials_and_jobs_do_not_matter(tmp_path):
-    cfg = _drift()
+    cfg = drift_config()
     a = run_experiment(cfg, out=tmp_path / "a", jobs=1)
     b = run_experiment(cfg, out=tmp_path / "b", jobs=1)
     c = run_experiment(cfg, out=tmp_path / "c", jobs=2)
     assert _without_wall(a / "trials.csv") == _without_wall(b / "trials.csv")
     assert _without_wall(a / "trials.csv") == _without_wall(c / "trials.csv")
     # the control: other seeds give other returns
-    d = run_experiment(_drift(seed_values=(5, 6)), out=tmp_path / "d", jobs=1)
+    d = run_experiment(drift_config(seed_values=(5, 6)), out=tmp_path / "d", jobs=1)
     ret = lambda p: [r["return"] for r in read_trials(p / "trials.csv")[1]]  # noqa: E731
     assert ret(a) != ret(d)
 
@@ -151,7 +127,7 @@ def test_pendulum_with_random_is_deterministic_across_jobs(tmp_path):
 
 
 def test_plots_are_drawn_from_the_files_alone(tmp_path):
-    run = run_experiment(_drift(), out=tmp_path / "run", jobs=1)
+    run = run_experiment(drift_config(), out=tmp_path / "run", jobs=1)
     copy = tmp_path / "copy"
     copy.mkdir()
     for name in ("config.json", "trials.csv", "summary.json"):
@@ -163,7 +139,7 @@ def test_plots_are_drawn_from_the_files_alone(tmp_path):
 
 
 def test_a_failed_cell_keeps_the_others(tmp_path):
-    cfg = _drift(
+    cfg = drift_config(
         agents=(
             AgentConfig("bad", "steady", {"fail_at_trial": 2}),
             AgentConfig("random", "random"),
@@ -183,7 +159,7 @@ def test_a_failed_cell_keeps_the_others(tmp_path):
 
 
 def test_non_strict_run_warns_and_returns(tmp_path):
-    cfg = _drift(agents=(AgentConfig("bad", "steady", {"fail_at_trial": 1}),))
+    cfg = drift_config(agents=(AgentConfig("bad", "steady", {"fail_at_trial": 1}),))
     with pytest.warns(RuntimeWarning, match="failed"):
         run = run_experiment(cfg, out=tmp_path / "run", jobs=1, strict=False)
     assert (run / "summary.json").exists()
@@ -192,9 +168,10 @@ def test_non_strict_run_warns_and_returns(tmp_path):
 @pytest.mark.parametrize(
     ("cfg", "message"),
     [
-        (lambda: _drift(agents=(AgentConfig("s", "steady", {"speed": 1}),)), "speed"),
+        (lambda: drift_config(agents=(AgentConfig("s", "steady", {"speed": 1}),)), "speed"),
         (lambda: _pendulum(envs=(EnvConfig("Pendulum-v1", kwargs={"bogus": 1}),)), "bogus"),
-        (lambda: _drift(envs=(EnvConfig(DRIFT_ID, start_states=((0.1, 0.2),)),)), "start_states"),
+        (lambda: drift_config(envs=(EnvConfig(DRIFT_ID, start_states=((0.1, 0.2),)),)),
+         "start_states"),
     ],
 )
 def test_invalid_input_writes_nothing(tmp_path, cfg, message):
@@ -244,7 +221,7 @@ def test_an_interrupted_run_resumes_to_the_same_files(tmp_path):
     uninterrupted run's."""
     from lazyrl.experiments import resume_run
 
-    cfg = _drift()
+    cfg = drift_config()
     whole = run_experiment(cfg, out=tmp_path / "whole", jobs=1)
     run = run_experiment(cfg, out=tmp_path / "cut", jobs=1)
     cells = sorted((run / "cells").glob("*.json"))
@@ -271,7 +248,7 @@ def test_a_partial_resume_writes_the_finished_cells_and_runs_nothing(tmp_path):
     from lazyrl.cli import main
     from lazyrl.experiments import resume_run
 
-    cfg = _drift()
+    cfg = drift_config()
     whole = run_experiment(cfg, out=tmp_path / "whole", jobs=1)
     run = run_experiment(cfg, out=tmp_path / "cut", jobs=1)
     for name in ("trials.csv", "summary.json"):
@@ -295,7 +272,7 @@ def test_failed_cells_are_not_kept_and_resume_refuses_a_folder_without_a_run(tmp
     from lazyrl.cli import main
     from lazyrl.experiments import resume_run
 
-    cfg = _drift(agents=(AgentConfig("bad", "steady", {"fail_at_trial": 2}),))
+    cfg = drift_config(agents=(AgentConfig("bad", "steady", {"fail_at_trial": 2}),))
     with pytest.raises(RunFailedError):
         run_experiment(cfg, out=tmp_path / "run", jobs=1)
     kept = {c.stem for c in (tmp_path / "run" / "cells").glob("*.json")}
@@ -316,7 +293,7 @@ def test_cells_record_their_platform_and_a_resume_elsewhere_says_so(tmp_path):
 
     here = platform_info()
     assert {"python", "numpy", "scipy", "gymnasium", "cpu", "blas"} <= set(here)
-    run = run_experiment(_drift(), out=tmp_path / "run", jobs=1)
+    run = run_experiment(drift_config(), out=tmp_path / "run", jobs=1)
     cell = run / "cells" / "Drift-v0__steady__0.json"
     assert json.loads(cell.read_text())["platform"] == here
     summary = json.loads((run / "summary.json").read_text())

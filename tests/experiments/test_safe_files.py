@@ -16,15 +16,13 @@ import sys
 from pathlib import Path
 
 import pytest
-from lazyrl_testkit import DRIFT_ID, install
+from lazyrl_testkit import drift_config, install
 
 from lazyrl.cli import main
 from lazyrl.experiments import (
     AgentConfig,
     EnvConfig,
-    EvalConfig,
     ExperimentConfig,
-    ReferenceConfig,
     catalog,
     register_experiment,
     resume_run,
@@ -41,25 +39,7 @@ def _kit(monkeypatch):
 
 
 def _drift(**kw) -> ExperimentConfig:
-    base = dict(
-        name="drift",
-        envs=(
-            EnvConfig(
-                DRIFT_ID,
-                start_states=((0.4,), (-0.3,)),
-                evaluation=EvalConfig(
-                    starts=((0.5,), (-0.5,)), reference=ReferenceConfig("steady", {"level": 1.0})
-                ),
-                reference_lines=(ReferenceConfig("steady", {"level": 1.0}, label="best"),),
-            ),
-        ),
-        agents=(AgentConfig("steady", "steady", {"level": 0.3}), AgentConfig("random", "random")),
-        trials=5,
-        seeds=2,
-        eval_every=2,
-    )
-    base.update(kw)
-    return ExperimentConfig(**base)
+    return drift_config(**{"trials": 5, **kw})
 
 
 def _pendulum(name: str = "pend") -> ExperimentConfig:
