@@ -205,8 +205,18 @@ n_grid, grad_steps, prior_weight, n_extra
             For a bad transition (:meth:`check_transition`: a NaN or infinite reward, an
             observation of the wrong shape, ...), before anything changes.
         """
-        obs, action, reward, next_obs, terminated, next_action = self.check_transition(
-            obs, action, reward, next_obs, terminated, next_action)
+        return self._update(*self.check_transition(
+            obs, action, reward, next_obs, terminated, next_action))
+
+    def _update(
+        self,
+        obs: FloatArray,
+        action: FloatArray,
+        reward: float,
+        next_obs: FloatArray,
+        terminated: bool,
+        next_action: FloatArray | None,
+    ) -> UpdateResult:
         target = self.sarsa_target(reward, next_obs, terminated, next_action)
         result = self.memory.update(obs, action, target)
         self.n_updates_ += 1

@@ -295,7 +295,7 @@ exploration_decay, exploration_min_scale
         delta_theta = self.model.partial_fit(obs, action, reward, next_obs, terminated)
         self._model_s += time.perf_counter() - t0
         # (4) value-propagate the real transition (kr-q's SARSA target) -> ΔQ
-        result = self.update(obs, action, reward, next_obs, terminated, next_action)
+        result = self._update(obs, action, reward, next_obs, terminated, next_action)
         self._real_steps += 1
         if self.model.n_updates_ < self.plan_after:
             return

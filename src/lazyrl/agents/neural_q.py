@@ -301,8 +301,18 @@ class NeuralQ(SarsaAgent):
             observation of the wrong shape, ...), before any weight changes. A NaN reward
             used to turn all the weights into NaN.
         """
-        obs, action, reward, next_obs, terminated, next_action = self.check_transition(
-            obs, action, reward, next_obs, terminated, next_action)
+        return self._update(*self.check_transition(
+            obs, action, reward, next_obs, terminated, next_action))
+
+    def _update(
+        self,
+        obs: FloatArray,
+        action: FloatArray,
+        reward: float,
+        next_obs: FloatArray,
+        terminated: bool,
+        next_action: FloatArray | None,
+    ) -> float:
         x = self._inputs(obs, action)
         q_sa = float(mlp_forward(self.params_, x)[0][0])
         bootstrap = 0.0

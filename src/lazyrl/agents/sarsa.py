@@ -50,7 +50,20 @@ class SarsaAgent(BaseAgent):
         terminated: bool,
         next_action: FloatArray | None,
     ) -> Any:
-        """One SARSA backup of a real transition (§2)."""
+        """One SARSA backup of a real transition (§2), after :meth:`check_transition`."""
+
+    @abc.abstractmethod
+    def _update(
+        self,
+        obs: FloatArray,
+        action: FloatArray,
+        reward: float,
+        next_obs: FloatArray,
+        terminated: bool,
+        next_action: FloatArray | None,
+    ) -> Any:
+        """:meth:`update` of a transition already checked (``learn`` checks each step once,
+        as it comes from the env)."""
 
     def _check_obs(self, obs: Any, name: str = "observation") -> FloatArray:
         if self._obs_box is None:  # an agent saved before the box existed
@@ -105,7 +118,7 @@ class SarsaAgent(BaseAgent):
         terminated: bool,
         next_action: FloatArray | None,
     ) -> None:
-        self.update(obs, action, reward, next_obs, terminated, next_action)
+        self._update(obs, action, reward, next_obs, terminated, next_action)
 
     def _end_trial(self) -> None:
         self.exploration.end_trial()
