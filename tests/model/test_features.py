@@ -5,8 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lazyrl.model.expressions import feature_inputs, parse_expression
-from lazyrl.model.features import FeatureProgram, compile_feature
+from lazyrl.model.features import (
+    FeatureProgram,
+    compile_feature,
+    feature_inputs,
+    parse_expression,
+)
 
 VARS = ("x", "v", "a", "theta")
 

@@ -1,5 +1,4 @@
-"""Tests of the priority terms (paper §4; docs/design.md, "Prioritized sweeping in continuous
-spaces")."""
+"""Tests of the priority terms (paper §4; DESIGN.md "Prioritized sweeping"; issue tests 2, 3)."""
 
 from __future__ import annotations
 
