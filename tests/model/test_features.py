@@ -5,12 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lazyrl.model.features import (
-    FeatureProgram,
-    compile_feature,
-    feature_inputs,
-    parse_expression,
-)
+from lazyrl.model.expressions import feature_inputs, parse_expression
+from lazyrl.model.features import FeatureProgram, compile_feature
 
 VARS = ("x", "v", "a", "theta")
 

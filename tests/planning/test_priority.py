@@ -1,4 +1,5 @@
-"""Tests of the priority terms (paper §4; DESIGN.md "Prioritized sweeping"; issue tests 2, 3)."""
+"""Tests of the priority terms (paper §4; docs/design.md, "Prioritized sweeping in continuous
+spaces")."""
 
 from __future__ import annotations
 

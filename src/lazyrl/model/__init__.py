@@ -1,8 +1,11 @@
 """The learned world model: a dynamic probabilistic network (paper §3.1; DESIGN.md).
 
-* :mod:`~lazyrl.model.features` — feature expressions φ over named variables;
+* :mod:`~lazyrl.model.expressions` — the feature-expression language and its parser;
+* :mod:`~lazyrl.model.features` — feature expressions compiled into one batched program;
 * :mod:`~lazyrl.model.structure` — DPN structures as data (validation, JSON);
 * :mod:`~lazyrl.model.estimators` — the online node estimators and log-densities;
+* :mod:`~lazyrl.model.graph` — a structure compiled for batched evaluation;
+* :mod:`~lazyrl.model.fitting` — the DPN's online learning;
 * :mod:`~lazyrl.model.dpn` — :class:`DPN`: learning, mean/sampled outcomes, log-densities;
 * :mod:`~lazyrl.model.model_env` — :class:`ModelEnv`, the model stepped like an env;
 * :func:`structure_for` — the shipped expert structure of an env (kept beside the envs,
@@ -14,7 +17,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from lazyrl.model.dpn import DPN, MeanNext, SampledNext
-from lazyrl.model.features import FeatureProgram, compile_feature, parse_expression
+from lazyrl.model.expressions import parse_expression
+from lazyrl.model.features import FeatureProgram, compile_feature
 from lazyrl.model.model_env import ModelEnv, ModelStep
 from lazyrl.model.structure import (
     REWARD,

@@ -27,7 +27,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from lazyrl.model.features import RESERVED_NAMES, FeatureLike, feature_inputs, feature_label
+from lazyrl.model.expressions import RESERVED_NAMES, FeatureLike, feature_inputs, feature_label
 
 NODE_KINDS: tuple[str, ...] = ("gaussian", "bernoulli")
 """The conditional distributions a node may have (DESIGN.md "The DPN model")."""

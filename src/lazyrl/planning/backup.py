@@ -7,8 +7,8 @@ one), and moves the memory toward the Bellman target
 .. math:: y = \\hat r + \\gamma\\,(1 - p_\\text{term})\\,\\hat Q(\\hat s', \\hat a')
 
 with the same TD update as a real step (``Q_i += α δ g_i``). It inserts a new instance only
-where the memory has no neighbour within its minimum distance (DESIGN.md "Model-based RL",
-DOMAINS.md §8.12), so planning refines the memory instead of flooding it. Each backup reports
+where the memory has no neighbour within its minimum distance (``docs/design.md``,
+"Model-based RL"), so planning refines the memory instead of flooding it. Each backup reports
 the changed stored values ΔQ, which the priorities consume.
 
 :func:`bellman_target` is the pure formula; :func:`model_backup` applies it to a batch of ψ on
@@ -69,7 +69,7 @@ class BackupResult(NamedTuple):
 
 def bellman_target(reward: ArrayLike, p_terminated: ArrayLike, q_next: ArrayLike,
                    gamma: float) -> FloatArray:
-    """The simulated SARSA target ``r̂ + γ (1 − p_term) Q̂(ŝ′, â′)`` (paper §3, DESIGN.md).
+    """The simulated SARSA target ``r̂ + γ (1 − p_term) Q̂(ŝ′, â′)`` (paper §3).
 
     Parameters
     ----------
@@ -100,7 +100,7 @@ def bellman_target(reward: ArrayLike, p_terminated: ArrayLike, q_next: ArrayLike
 
 def pick_actions(memory: Any, next_obs: FloatArray, rule: str) -> FloatArray:
     """â′ at ``next_obs (b, obs_dim)`` by ``rule``: ``"cheap"`` (the paper's neighbour-weighted
-    action, §4, one state-index query), ``"best-of"`` (:func:`best_of_actions`) or
+    action, paper §4, one state-index query), ``"best-of"`` (:func:`best_of_actions`) or
     ``"greedy"`` (the full search, dearer by the grid and the gradient steps)."""
     if rule == "cheap":
         return np.asarray(memory.cheap_action(next_obs), dtype=np.float64)
@@ -175,7 +175,7 @@ def model_backup(memory: Any, model: MeanModel, obs: ArrayLike, actions: ArrayLi
                  next_acts: ArrayLike | None = None,
                  q_next: ArrayLike | None = None, alpha: float | None = None,
                  neighbours: Any = None, max_inserts: int | None = None) -> BackupResult:
-    """Value-propagate a batch of ψ = (s, a) with the model (paper §3–§4, DESIGN.md).
+    """Value-propagate a batch of ψ = (s, a) with the model (paper §3–§4).
 
     Parameters
     ----------

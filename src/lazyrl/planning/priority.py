@@ -1,4 +1,4 @@
-"""The priority terms of continuous prioritized sweeping (paper §4; DESIGN.md; DOMAINS.md §6.5).
+"""The priority terms of continuous prioritized sweeping (paper §4; Andre et al. 1997).
 
 The priority of a candidate ψᵏ is the first-order change of its backup target
 ``y = r̂ + γ (1 − p) V̂(ŝ′)`` under the parameter changes since it was last backed up, the
@@ -17,7 +17,7 @@ paper's ``|∇E[update] · ΔΘ|``:
 
 The priority is the absolute value of the sum. ∇V̂ is the slope of the local weighted linear
 fit of the smoother's neighbours (:func:`local_slope`). Every function here is pure and
-batched over the ``m`` candidates (STYLE.md 2–3) except :func:`candidate_priorities`, the
+batched over the ``m`` candidates except :func:`candidate_priorities`, the
 glue that feeds them from one batched call each of the model and the memory
 (:mod:`lazyrl.planning.sweeping` shares those calls with its backups instead).
 """
@@ -34,7 +34,7 @@ from lazyrl.memory.kernels import get_kernel
 from lazyrl.types import FloatArray
 
 MODEL_TERMS = ("pathwise", "score")
-"""The two forms of the state-node model term (DOMAINS.md §8.11)."""
+"""The two forms of the state-node model term (module docstring)."""
 
 
 class PriorityTerms(NamedTuple):
@@ -43,7 +43,7 @@ class PriorityTerms(NamedTuple):
     ``total`` is the first-order change of the candidate's TD error ``y − Q̂(ψ)``: the change
     of its backup target (reward, Q-change and model terms, the paper's priority) minus the
     change of its own prediction (``own_change``, which the paper leaves out: zeros unless
-    asked for). ``priority`` is ``|total|`` (DOMAINS.md §8.11: ``|sum of terms|``).
+    asked for). ``priority`` is ``|total|``.
     """
 
     reward: FloatArray
@@ -117,7 +117,7 @@ def q_change_term(g: ArrayLike, ids: ArrayLike, changed_ids: ArrayLike, delta_q:
 
 def pathwise_model_term(grad_v: ArrayLike, delta_mu: ArrayLike,
                         discount: ArrayLike) -> FloatArray:
-    """State-node model term ``γ (1 − p) ∇_{s′}V̂(ŝ′) · Δμ`` (DESIGN.md, DOMAINS.md §6.5 (b)).
+    """State-node model term ``γ (1 − p) ∇_{s′}V̂(ŝ′) · Δμ`` (paper §4).
 
     Parameters
     ----------
@@ -135,7 +135,7 @@ def pathwise_model_term(grad_v: ArrayLike, delta_mu: ArrayLike,
 
 
 def termination_term(v_next: ArrayLike, delta_p: ArrayLike, gamma: float) -> FloatArray:
-    """Termination-node model term ``−γ V̂(ŝ′) Δp_term`` (DESIGN.md "Prioritized sweeping")."""
+    """Termination-node model term ``−γ V̂(ŝ′) Δp_term`` (paper §4)."""
     out: FloatArray = -gamma * np.asarray(v_next, dtype=np.float64) * np.asarray(
         delta_p, dtype=np.float64)
     return out
@@ -144,15 +144,16 @@ def termination_term(v_next: ArrayLike, delta_p: ArrayLike, gamma: float) -> Flo
 def score_model_term(v_samples: ArrayLike, samples: ArrayLike, mean: ArrayLike, var: ArrayLike,
                      delta_mu: ArrayLike, discount: ArrayLike,
                      baseline: ArrayLike | None = None) -> tuple[FloatArray, FloatArray]:
-    """The paper's sampled score-function model term and its standard error (§4).
+    """The paper's sampled score-function model term and its standard error (paper §4).
 
     .. math:: \\gamma (1 - p)\\, \\frac1K \\sum_k \\big(\\hat V(s'_k) - b\\big)
               \\sum_i \\frac{s'_{k,i} - \\mu_i}{\\sigma_i^2}\\, \\Delta\\mu_i,
               \\qquad s'_k \\sim N(\\mu, \\operatorname{diag}\\sigma^2)
 
-    The paper's form (with the Gaussian score's 1/σ² that its printed equation lacks,
-    DOMAINS.md §6.5 (a)). A baseline ``b`` (e.g. V̂(ŝ′)) leaves the expectation unchanged,
-    since the score has mean zero, and removes most of the variance.
+    The paper's form (with the Gaussian score's 1/σ² that its printed equation lacks;
+    ``docs/design.md``, "Prioritized sweeping in continuous spaces"). A baseline ``b`` (e.g.
+    V̂(ŝ′)) leaves the expectation unchanged, since the score has mean zero, and removes most
+    of the variance.
 
     Parameters
     ----------
@@ -196,8 +197,8 @@ def local_slope(query: ArrayLike, points: ArrayLike, values: ArrayLike,
     .. math:: \\min_{b_0, b} \\sum_i K_i\\,(Q_i - b_0 - b^T (z_i - q))^2
               + λ \\sum_i K_i\\, τ^2 \\lVert b\\rVert^2
 
-    over the smoother's own neighbours (LWR's local model, DESIGN.md "The linear-smoother
-    view"), solved for all ``m`` queries as one batch of ``(d+1) × (d+1)`` systems. The
+    over the smoother's own neighbours (LWR's local model, ``docs/design.md``, "The
+    instance memory"), solved for all ``m`` queries as one batch of ``(d+1) × (d+1)`` systems. The
     pathwise model term needs the slope of V̂ at the memory's resolution: a k-nearest kernel
     smoother is piecewise smooth with jumps where its neighbour set changes, and its
     derivative inside a piece misses the slope those jumps carry, while the local linear fit
@@ -261,7 +262,7 @@ def priority_terms(
     rng: np.random.Generator | None = None, n_samples: int = 16,
     own: tuple[NDArray[np.int64], FloatArray] | None = None, change: Any = None,
 ) -> PriorityTerms:
-    """The priority terms of candidates whose outcome and smoother are already known (§4).
+    """The priority terms of candidates whose outcome and smoother are already known (paper §4).
 
     ``next_obs, p_terminated`` are the model's mean outcome of ``(obs, actions)``, ``a_hat``
     the next action there and ``ids, g = memory.smooth(next_obs, a_hat)``; ``own``, if given,
@@ -330,7 +331,7 @@ def candidate_priorities(
     next_action : {"cheap", "best-of", "greedy"}
         â at ŝ′: the paper's cheap neighbour-weighted action (default) or the greedy search.
     model_term : {"pathwise", "score"}
-        Form of the state-node model term (DOMAINS.md §8.11).
+        Form of the state-node model term (module docstring).
     rng : numpy.random.Generator
         Needed by ``model_term="score"``.
     n_samples : int

@@ -1,12 +1,12 @@
-"""Max-priority queue of candidate ψ points keyed by cells (DESIGN.md "Prioritized sweeping").
+"""Max-priority queue of candidate ψ points keyed by cells (paper §4).
 
-The paper's ``update-priorities`` (§4) removes a candidate from the queue if it is there, adds
+The paper's ``update-priorities`` (paper §4) removes a candidate from the queue if it is there, adds
 its new priority to the old one and places it back. Candidates are continuous points that never
 repeat exactly, so "already there" means "in the same cell" of the scaled ψ space: a cell is the
-integer vector ``floor(z / cell_size)`` (side τ/2 in unit-box units by default, DOMAINS.md
-§8.12). Keys are exact (small cells packed into one integer-valued number, others as tuples of
-ints), so two points share a cell exactly when their floored coordinates are equal — no
-hashing collisions.
+integer vector ``floor(z / cell_size)`` (side τ/2 in unit-box units by default;
+``docs/design.md``, "Prioritized sweeping in continuous spaces"). Keys are exact (small cells
+packed into one integer-valued number, others as tuples of ints), so two points share a cell
+exactly when their floored coordinates are equal — no hashing collisions.
 
 Semantics of :meth:`CellQueue.push_batch` (the reference model of the tests):
 
@@ -49,20 +49,20 @@ _COMPACT_SLACK = 256
 
 
 class CellQueue:
-    """Max-priority queue of ψ points with accumulate-on-reinsert per cell (§4, DESIGN.md).
+    """Max-priority queue of ψ points with accumulate-on-reinsert per cell (paper §4).
 
     Parameters
     ----------
     cell_size : float or (d,) array
-        Side of a cell in the units of the pushed points (scaled ψ, unit box); DOMAINS.md
-        §8.12 uses τ/2. A vector gives one side per coordinate and fixes ``d``.
+        Side of a cell in the units of the pushed points (scaled ψ, unit box); the
+        prioritized planner uses τ/2. A vector gives one side per coordinate and fixes ``d``.
     capacity : int
-        Most entries kept; beyond it the lowest-priority entries are dropped (DOMAINS.md §6.5:
-        1000).
+        Most entries kept; beyond it the lowest-priority entries are dropped (the planner's
+        default: 1000).
     threshold : float
         A cell not yet queued enters only if its accumulated priority is ``≥ threshold``
-        (DOMAINS.md §6.5: 10⁻⁶). Compared with the accumulated, not the incoming, priority; the
-        two differ only when several candidates of one batch share a new cell.
+        (the planner's default: 10⁻⁶). Compared with the accumulated, not the incoming,
+        priority; the two differ only when several candidates of one batch share a new cell.
 
     Attributes
     ----------
@@ -70,7 +70,7 @@ class CellQueue:
         Counters since construction (or :meth:`clear`): new cells at or above the threshold
         (including those the capacity cut at once), candidates merged into a queued cell, new
         cells refused by the threshold, entries dropped by the capacity, entries popped. A
-        starving queue shows as many refusals (DESIGN.md).
+        starving queue shows as many refusals.
 
     Examples
     --------
@@ -150,7 +150,7 @@ class CellQueue:
         points : (m, d) array
             Scaled ψ points; finite.
         priorities : (m,) array
-            Non-negative finite priorities (the |sum of terms| of DESIGN.md).
+            Non-negative finite priorities (``|sum of terms|``, :mod:`lazyrl.planning.priority`).
 
         Notes
         -----
