@@ -24,12 +24,7 @@ from lazyrl.planning.backup import (
     next_actions,
     pick_actions,
 )
-from lazyrl.planning.candidates import (
-    Predecessors,
-    RandomCandidates,
-    RunningGaussian,
-    linearised_predecessors,
-)
+from lazyrl.planning.candidates import RandomCandidates, RunningGaussian
 from lazyrl.planning.planners import (
     Budget,
     LookaheadPlanner,
@@ -409,66 +404,6 @@ def test_random_candidates_mix_the_running_gaussian_with_the_box() -> None:
     assert abs(obs.mean() - 0.3) < 0.01 and obs.std() < 0.05
     with pytest.raises(ValueError, match="uniform_fraction"):
         RandomCandidates([0.0], [1.0], [0.0], [1.0], uniform_fraction=1.5)
-
-
-def _linear_posterior(target: np.ndarray, a_mat: np.ndarray, sigma: np.ndarray,
-                      prior_mean: np.ndarray, prior_var: np.ndarray) -> tuple[np.ndarray, ...]:
-    prec = a_mat.T @ np.diag(sigma**-2.0) @ a_mat + np.diag(1 / prior_var)
-    cov = np.linalg.inv(prec)
-    mean = cov @ (a_mat.T @ (sigma**-2.0 * target) + prior_mean / prior_var)
-    return mean, cov
-
-
-def test_linearised_predecessors_are_the_exact_posterior_of_a_linear_gaussian_model() -> None:
-    a_mat = np.array([[1.0, 0.5, 0.125], [0.0, 1.0, 0.5]])  # CC-B's ZOH, ψ = (x, v, a)
-
-    def mean_fn(s: np.ndarray, a: np.ndarray) -> np.ndarray:
-        return np.concatenate([s, a], axis=1) @ a_mat.T
-
-    target = np.array([0.4, -0.2])
-    sigma = np.array([0.3, 0.2])
-    prior_mean, prior_std = np.array([0.1, 0.0]), np.array([1.0, 0.8])
-    lo, hi = np.array([-20.0]), np.array([20.0])  # wide: the reflection never acts
-    obs, act, _ = linearised_predecessors(target[None], mean_fn, sigma, prior_mean,
-                                          prior_std, lo, hi, 20000, np.random.default_rng(0))
-    psi = np.concatenate([obs, act], axis=1)
-    mean, cov = _linear_posterior(target, a_mat, sigma, np.array([0.1, 0.0, 0.0]),
-                                  np.array([1.0, 0.64, 40.0**2 / 12]))
-    np.testing.assert_allclose(psi.mean(axis=0), mean, atol=0.03)
-    np.testing.assert_allclose(np.cov(psi.T), cov, rtol=0.05, atol=1e-3)
-    z = (psi[:, 0] - mean[0]) / np.sqrt(cov[0, 0])
-    assert stats.kstest(z, "norm").pvalue > 0.01
-
-
-@pytest.mark.parametrize("method", ["linear", "mcmc"])
-def test_predecessors_lead_to_the_target(method: str) -> None:
-    a_mat = np.array([[1.0, 0.5, 0.125], [0.0, 1.0, 0.5]])
-
-    def mean_fn(s: np.ndarray, a: np.ndarray) -> np.ndarray:
-        return np.concatenate([s, a], axis=1) @ a_mat.T
-
-    targets = np.array([[0.5, 0.3], [-1.0, 0.6]])
-    sampler = Predecessors(method)
-    obs, act = sampler.sample(targets, 40, mean_fn, [0.1, 0.1], [0.0, 0.0], [1.5, 1.5], [-1.0],
-                              [1.0], np.random.default_rng(1))
-    assert obs.shape == (40, 2) and act.shape == (40, 1)
-    assert np.all((act >= -1) & (act <= 1))
-    miss = np.abs(mean_fn(obs, act) - np.repeat(targets, 20, axis=0))
-    assert np.median(miss) < 0.25  # a few σ of the widened likelihood
-    if method == "mcmc":
-        assert 0.0 < sampler.accept_rate_ < 1.0
-
-
-def test_linear_predecessors_with_metropolis_refinement_report_acceptance() -> None:
-    def mean_fn(s: np.ndarray, a: np.ndarray) -> np.ndarray:
-        return np.column_stack([s[:, 0] + 0.5 * np.sin(s[:, 1]), s[:, 1] + 0.5 * a[:, 0]])
-
-    sampler = Predecessors("linear", mh_steps=5)
-    obs, _ = sampler.sample(np.array([[0.2, 0.1]]), 20, mean_fn, [0.1, 0.1], [0.0, 0.0],
-                              [1.0, 1.0], [-1.0], [1.0], np.random.default_rng(2))
-    assert obs.shape == (20, 2) and 0.0 < sampler.accept_rate_ <= 1.0
-    with pytest.raises(ValueError, match="predecessors"):
-        Predecessors("exact")
 
 
 def test_prioritized_planner_is_exported_through_make_planner() -> None:

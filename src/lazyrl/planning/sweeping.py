@@ -38,9 +38,9 @@ from numpy.typing import NDArray
 from lazyrl._validation import check_bool, check_choice, check_int, check_real, describe
 from lazyrl.model import MeanNext
 from lazyrl.planning.backup import bellman_target, pick_actions
-from lazyrl.planning.candidates import Predecessors, inside_box
-from lazyrl.planning.mcmc import widened_sigma
+from lazyrl.planning.candidates import inside_box
 from lazyrl.planning.planners import Planner, RealStep
+from lazyrl.planning.predecessors import Predecessors, widened_sigma
 from lazyrl.planning.priority import (
     MODEL_TERMS,
     priority_terms,
