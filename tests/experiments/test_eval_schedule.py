@@ -5,14 +5,14 @@ from __future__ import annotations
 import pytest
 
 from lazyrl.experiments.config import AgentConfig, EnvConfig, ExperimentConfig
-from lazyrl.experiments.runner import _eval_points
+from lazyrl.experiments.tasks import eval_points
 
 
-def test_eval_points():
-    assert _eval_points(10, None) == [10]
-    assert _eval_points(10, 4) == [4, 8, 10]
-    assert _eval_points(10, 5, first=3) == [1, 2, 3, 5, 10]
-    assert _eval_points(3, 10, first=5) == [1, 2, 3]
+def testeval_points():
+    assert eval_points(10, None) == [10]
+    assert eval_points(10, 4) == [4, 8, 10]
+    assert eval_points(10, 5, first=3) == [1, 2, 3, 5, 10]
+    assert eval_points(3, 10, first=5) == [1, 2, 3]
 
 
 def test_eval_first_round_trips_and_is_validated():

@@ -94,7 +94,7 @@ def test_the_worker_watchdog_exits_when_its_parent_is_gone(tmp_path):
     script = tmp_path / "child.py"
     script.write_text(
         "import os, sys, time\n"
-        "from lazyrl.experiments.runner import _watch_parent\n"
+        "from lazyrl.experiments.workers import _watch_parent\n"
         "pid = os.fork()\n"
         "if pid == 0:\n"  # the grandchild: a worker whose parent (the child) will die
         "    _watch_parent(os.getppid(), interval=0.05)\n"

@@ -1,10 +1,10 @@
 """Experiments as data, the parallel runner, results files, plots and the report.
 
-DESIGN.md "Experiments and results": an experiment (:class:`ExperimentConfig`) names
-envs, agents, trials and seeds; :func:`run_experiment` runs every (env, agent, seed) cell
-and writes a run folder (``config.json``, ``trials.csv``, ``summary.json``, PNG plots);
-:func:`plot_run` redraws the plots from those files; :func:`reproduce` runs the paper's
-experiments and writes ``report.md``.
+An experiment (:class:`ExperimentConfig`) names envs, agents, trials and seeds;
+:func:`run_experiment` runs every (env, agent, seed) cell and writes a run folder
+(``config.json``, ``trials.csv``, ``summary.json``, PNG plots); :func:`plot_run` redraws
+the plots from those files; :func:`reproduce` runs the paper's experiments and writes
+``report.md`` (docs/design.md, "Experiments and results").
 
 The runner, plots and report import joblib and matplotlib: they load on first use.
 """
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from lazyrl.experiments.analysis import Analysis
 from lazyrl.experiments.catalog import (
     get_analysis,
     get_experiment,
@@ -29,7 +30,7 @@ from lazyrl.experiments.config import (
     ReferenceConfig,
 )
 from lazyrl.experiments.evaluation import evaluate, normalized_score, zero_action_return
-from lazyrl.experiments.results import Analysis, load_run
+from lazyrl.experiments.runfiles import load_run
 from lazyrl.experiments.wrappers import StartSchedule
 
 __all__ = [

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from lazyrl.experiments.analysis import Analysis, fmt, markdown_table
 from lazyrl.experiments.config import (
     AgentConfig,
     EnvConfig,
@@ -38,12 +39,12 @@ from lazyrl.experiments.config import (
     QuickConfig,
     ReferenceConfig,
 )
-from lazyrl.experiments.results import Analysis, fmt, load_run, markdown_table
+from lazyrl.experiments.runfiles import load_run
 
 ExperimentSource = ExperimentConfig | Callable[[], ExperimentConfig] | str
 AnalysisHook = Callable[[Path], Any]
 """An analysis: called with a run folder, it reads the folder's files and returns an
-:class:`~lazyrl.experiments.results.Analysis`, a ``(claims, markdown)`` pair or a dict with
+:class:`~lazyrl.experiments.analysis.Analysis`, a ``(claims, markdown)`` pair or a dict with
 those keys."""
 AnalysisSource = AnalysisHook | str
 

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from lazyrl.experiments.analysis import Analysis, ci_text, fmt, markdown_table
 from lazyrl.experiments.catalog import figure1_starts
 from lazyrl.experiments.config import (
     AgentConfig,
@@ -30,7 +31,8 @@ from lazyrl.experiments.config import (
     QuickConfig,
     ReferenceConfig,
 )
-from lazyrl.experiments.results import Analysis, fmt, load_run, markdown_table, matrix, mean_ci
+from lazyrl.experiments.runfiles import load_run
+from lazyrl.experiments.stats import matrix, mean_ci
 
 MAIN_ENV = "CartCenteringSmall-v0"
 FINE_ENV = "CartCenteringSmall-v0@dt0.05"
@@ -107,15 +109,6 @@ def _block(gaps: np.ndarray, trials: tuple[int, int]) -> np.ndarray:
     return np.nanmean(gaps[:, lo - 1 : hi], axis=1)
 
 
-def _ci_text(stats: dict[str, Any]) -> str:
-    if stats["mean"] is None:
-        return "–"
-    if stats["ci95"] is None:
-        return fmt(stats["mean"])
-    lo, hi = stats["ci95"]
-    return f"{fmt(stats['mean'])} [{fmt(lo)}, {fmt(hi)}]"
-
-
 def analyze(run_dir: Path) -> Analysis:
     """The claims table of Figure 1 from the run folder's files.
 
@@ -137,10 +130,10 @@ def analyze(run_dir: Path) -> Analysis:
         rows.append(
             {
                 "agent": agent,
-                "gap to LQR, trials 11-20": _ci_text(mean_ci(_block(g, FIRST_OUTER))),
-                "gap to LQR, trials 51-60": _ci_text(mean_ci(_block(g, SECOND_OUTER))),
-                "forgetting (51-60 minus 11-20)": _ci_text(f),
-                "gap to LQR, trials 51-100": _ci_text(c2),
+                "gap to LQR, trials 11-20": ci_text(mean_ci(_block(g, FIRST_OUTER))),
+                "gap to LQR, trials 51-60": ci_text(mean_ci(_block(g, SECOND_OUTER))),
+                "forgetting (51-60 minus 11-20)": ci_text(f),
+                "gap to LQR, trials 51-100": ci_text(c2),
             }
         )
     claims: list[dict[str, Any]] = []
@@ -165,7 +158,7 @@ def analyze(run_dir: Path) -> Analysis:
                     "forgetting reaches 0 or below",
                     "source": "paper §2, Figure 1",
                     "expected": "interval low ≤ 0",
-                    "measured": _ci_text(f),
+                    "measured": ci_text(f),
                     "holds": bool(barely),
                 }
             )
@@ -208,7 +201,7 @@ def _ablation(run: Any) -> str:
                 {
                     "agent": agent,
                     "decision step": "0.05 s" if env == FINE_ENV else "0.2 s",
-                    "relative gap to LQR, trials 51-100": _ci_text(mean_ci(rel)),
+                    "relative gap to LQR, trials 51-100": ci_text(mean_ci(rel)),
                     "failures": present[agent]["failures"],
                 }
             )

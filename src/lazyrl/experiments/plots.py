@@ -22,7 +22,8 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from lazyrl._files import atomic_write
-from lazyrl.experiments.results import RunFiles, band, load_run, matrix
+from lazyrl.experiments.runfiles import RunFiles, load_run
+from lazyrl.experiments.stats import band, matrix
 
 EVAL_PLOT = "eval_score.png"
 

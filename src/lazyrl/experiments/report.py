@@ -20,8 +20,9 @@ from typing import Any
 import numpy as np
 
 from lazyrl._files import atomic_write_text
+from lazyrl.experiments.analysis import fmt, markdown_table
 from lazyrl.experiments.catalog import paper_experiments
-from lazyrl.experiments.results import fmt, load_run, markdown_table
+from lazyrl.experiments.runfiles import load_run
 from lazyrl.experiments.runner import RunFailedError, prepare, run_experiment
 
 REPORT_FILE = "report.md"
