@@ -24,14 +24,10 @@ from lazyrl.planning.backup import (
     next_actions,
     pick_actions,
 )
+from lazyrl.planning.base import Budget, RealStep
+from lazyrl.planning.batches import DenseNeighbours
 from lazyrl.planning.candidates import RandomCandidates, RunningGaussian
-from lazyrl.planning.planners import (
-    Budget,
-    LookaheadPlanner,
-    RandomPlanner,
-    RealStep,
-    make_planner,
-)
+from lazyrl.planning.planners import LookaheadPlanner, RandomPlanner, make_planner
 from lazyrl.planning.sweeping import PrioritizedPlanner
 
 N, STEP, GAMMA = 10, 0.1, 0.9
@@ -368,6 +364,22 @@ def test_a_model_change_alone_feeds_the_queue() -> None:
     assert len(planner.queue) > 0 and planner.queue.peek_priority() == pytest.approx(0.5)
 
 
+@pytest.mark.parametrize("kind", ["prioritized", "random", "lookahead"])
+def test_planning_sets_no_attribute_the_constructor_did_not(kind: str) -> None:
+    """Every attribute of a planner is set in its constructor: planning (with a model change,
+    own-change candidates and a random share) only changes their values."""
+    mem = chain_memory()
+    extra = {"own_change": True, "random_share": 0.5} if kind == "prioritized" else {}
+    planner = chain_planner(kind, 0, mem, **extra)
+    before = set(vars(planner))
+    step = RealStep(XS[:1], np.zeros(1), XS[:1] + STEP, False, np.zeros(1),
+                    {"reward": np.ones(2)}, np.zeros(1, np.int64), np.ones(1))
+    planner.plan(step, Budget(backups=6))
+    planner.plan(terminal_step(mem), Budget(backups=6))
+    assert planner.stats.backups > 0
+    assert set(vars(planner)) == before
+
+
 def test_planning_is_deterministic_given_the_seed() -> None:
     def run() -> np.ndarray:
         mem = chain_memory()
@@ -428,15 +440,12 @@ def test_plan_alpha_sets_the_step_of_simulated_backups_only() -> None:
 def test_neighbour_sets_of_different_widths_stack_with_empty_slots() -> None:
     """Verification passes return dense neighbour sets of different widths; the backup takes
     them row-stacked, padded with non-neighbours that no update can touch."""
-    from lazyrl.planning.sweeping import _stack_neighbours
-
-    a = (np.array([[3, 4]]), np.array([[0.1, 0.2]]), np.array([[0.6, 0.4]]))
-    b = (np.array([[7, 8, 9], [1, 2, 5]]), np.array([[0.3, 0.1, np.inf]] * 2),
-         np.array([[0.5, 0.5, 0.0]] * 2))
-    ids, d2, g = _stack_neighbours([a, b, (np.zeros((0, 1), np.int64), np.zeros((0, 1)),
-                                          np.zeros((0, 1)))])
+    a = DenseNeighbours(np.array([[3, 4]]), np.array([[0.1, 0.2]]), np.array([[0.6, 0.4]]))
+    b = DenseNeighbours(np.array([[7, 8, 9], [1, 2, 5]]), np.array([[0.3, 0.1, np.inf]] * 2),
+                        np.array([[0.5, 0.5, 0.0]] * 2))
+    ids, d2, g = DenseNeighbours.stack([a, b, DenseNeighbours.empty()])
     assert ids.shape == d2.shape == g.shape == (3, 3) and ids.dtype == np.int64
     np.testing.assert_array_equal(ids[0], [3, 4, -1])
     assert d2[0, 2] == np.inf and g[0, 2] == 0.0
-    np.testing.assert_array_equal(ids[1:], b[0])
+    np.testing.assert_array_equal(ids[1:], b.ids)
     np.testing.assert_allclose(g.sum(axis=1), 1.0)

@@ -44,8 +44,9 @@ from lazyrl.agents.instance_sarsa import LWR_RIDGE, InstanceSarsa
 from lazyrl.memory.learning import check_batch_update
 from lazyrl.model import DPN, Structure, structure_for
 from lazyrl.planning.backup import NEXT_ACTIONS
+from lazyrl.planning.base import Budget, RealStep
 from lazyrl.planning.candidates import RandomCandidates
-from lazyrl.planning.planners import PLANNERS, Budget, RealStep, make_planner
+from lazyrl.planning.planners import PLANNERS, make_planner
 from lazyrl.planning.predecessors import PREDECESSOR_METHODS, Predecessors
 from lazyrl.planning.priority import MODEL_TERMS
 from lazyrl.types import FloatArray

@@ -77,13 +77,13 @@ _BUILTIN_CLASSES = (
     "lazyrl.planning.predecessors:PredecessorSampler",
     "lazyrl.planning.candidates:RandomCandidates",
     "lazyrl.planning.candidates:RunningGaussian",
-    "lazyrl.planning.planners:Budget",
-    "lazyrl.planning.planners:PlanStats",
+    "lazyrl.planning.base:Budget",
+    "lazyrl.planning.base:PlanStats",
     "lazyrl.planning.planners:RandomPlanner",
     "lazyrl.planning.planners:LookaheadPlanner",
     "lazyrl.planning.queue:CellQueue",
     "lazyrl.planning.sweeping:PrioritizedPlanner",
-    "lazyrl.planning.sweeping:_Pending",
+    "lazyrl.planning.batches:PendingChanges",
     "gymnasium.spaces.box:Box",
 )
 

@@ -2,7 +2,8 @@
 
 The paper's loop: after each change to the model or the values, ``update-priorities`` scores
 fresh candidates ``W = PickRandomPsi ∪ UseMCMCForPsi(state)`` and places them on a queue; each
-planning iteration backs up the top of the queue. Here (DESIGN.md "Prioritized sweeping"):
+planning iteration backs up the top of the queue. Here (``docs/design.md``, "Prioritized
+sweeping in continuous spaces"):
 
 * the queue is a :class:`~lazyrl.planning.queue.CellQueue` over cells of the scaled ψ space
   (side τ/2), accumulating the priorities of candidates that fall into a queued cell;
@@ -29,7 +30,6 @@ planning iteration backs up the top of the queue. Here (DESIGN.md "Prioritized s
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -38,8 +38,16 @@ from numpy.typing import NDArray
 from lazyrl._validation import check_bool, check_choice, check_int, check_real, describe
 from lazyrl.model import MeanNext
 from lazyrl.planning.backup import bellman_target, pick_actions
+from lazyrl.planning.base import Planner, RealStep
+from lazyrl.planning.batches import (
+    Changes,
+    DenseNeighbours,
+    Evaluated,
+    Outcomes,
+    PendingChanges,
+    Reach,
+)
 from lazyrl.planning.candidates import inside_box
-from lazyrl.planning.planners import Planner, RealStep
 from lazyrl.planning.predecessors import Predecessors, widened_sigma
 from lazyrl.planning.priority import (
     MODEL_TERMS,
@@ -50,71 +58,25 @@ from lazyrl.planning.priority import (
 from lazyrl.planning.queue import CellQueue
 from lazyrl.types import FloatArray
 
-_Changes = tuple[NDArray[np.int64], FloatArray, FloatArray, dict[str, FloatArray] | None]
-
-
-def _stack_neighbours(parts: list[tuple[FloatArray, ...]]
-                      ) -> tuple[NDArray[np.int64], FloatArray, FloatArray]:
-    """Row-stack dense neighbour sets ``(ids, d2, g)`` of different widths, padding with
-    non-neighbours (id −1, ``d2 = inf``, ``g = 0``)."""
-    width = max(max(p[0].shape[1] for p in parts), 1)
-
-    def pad(x: Any, fill: float) -> Any:
-        return np.pad(x, ((0, 0), (0, width - x.shape[1])), constant_values=fill)
-
-    ids = np.concatenate([pad(p[0], -1) for p in parts]).astype(np.int64)
-    d2 = np.concatenate([pad(p[1], np.inf) for p in parts])
-    g = np.concatenate([pad(p[2], 0.0) for p in parts])
-    return ids, d2, g
-
-
-class _Pending:
-    """Changes not yet scored: value changes (ids, ΔQ), the states whose values changed, and
-    the summed model change Δθ."""
-
-    def __init__(self) -> None:
-        self.ids: list[NDArray[np.int64]] = []
-        self.dq: list[FloatArray] = []
-        self.states: list[FloatArray] = []
-        self.delta_theta: dict[str, FloatArray] | None = None
-
-    def add(self, ids: Any, dq: Any, states: FloatArray,
-            delta_theta: Mapping[str, FloatArray] | None = None) -> None:
-        self.ids.append(np.asarray(ids, dtype=np.int64).reshape(-1))
-        self.dq.append(np.asarray(dq, dtype=np.float64).reshape(-1))
-        self.states.append(np.atleast_2d(states))
-        if delta_theta:
-            old = self.delta_theta or {}
-            self.delta_theta = {k: np.asarray(v, dtype=np.float64) + old.get(k, 0.0)
-                                for k, v in delta_theta.items()}
-
-    def take(self) -> _Changes | None:
-        if not self.states:
-            return None
-        out = (np.concatenate(self.ids), np.concatenate(self.dq), np.concatenate(self.states),
-               self.delta_theta)
-        self.ids, self.dq, self.states, self.delta_theta = [], [], [], None
-        return out
-
 
 class PrioritizedPlanner(Planner):
-    """Continuous generalized prioritized sweeping (paper §4; DESIGN.md; DOMAINS.md §6.5).
+    """Continuous generalized prioritized sweeping (paper §4; Andre, Friedman & Parr 1997).
 
     Parameters
     ----------
     *args, **kw
-        As :class:`~lazyrl.planning.planners.Planner` (memory, model, candidates, gamma,
+        As :class:`~lazyrl.planning.base.Planner` (memory, model, candidates, gamma,
         rng, batch, next_action, insert).
     n_random : int
-        Random candidates per priority update (NumStates; DOMAINS.md §8.12: 20).
+        Random candidates per priority update (the paper's NumStates; default 20).
     n_predecessors : int
-        Predecessor candidates per priority update, spread over the changed states (20).
+        Predecessor candidates per priority update, spread over the changed states (default 20).
     predecessors : Predecessors, optional
         How predecessors are drawn (default: the linearised posterior).
     queue_capacity, queue_threshold : int, float
-        Of the :class:`CellQueue` (DOMAINS.md §8.12: 1000, 10⁻⁶).
+        Of the :class:`~lazyrl.planning.queue.CellQueue` (defaults 1000, 10⁻⁶).
     model_term : {"pathwise", "score"}
-        Form of the state-node model term (DOMAINS.md §8.11).
+        Form of the state-node model term (:mod:`lazyrl.planning.priority`).
     n_score_samples : int
         Sampled outcomes per candidate of the ``"score"`` form.
     verify : int
@@ -122,7 +84,7 @@ class PrioritizedPlanner(Planner):
     verify_passes : int
         Most pops per round when the popped cells are stale.
     cell_size : float or (d,) array, optional
-        Queue cell side in scaled ψ units (default τ/2, DOMAINS.md §8.12).
+        Queue cell side in scaled ψ units (default τ/2).
     pipeline : bool
         Score candidates in the next round's calls (module docstring).
     random_share : float
@@ -169,7 +131,7 @@ class PrioritizedPlanner(Planner):
         self._scaler = self.memory.scaler
         self._od, self._ad = self.memory.obs_dim, self.memory.act_dim
         self._reach2 = (self.memory.radius * self.memory.tau) ** 2
-        self._pending = _Pending()
+        self._pending = PendingChanges()
         self._last_popped = np.zeros((0, self.memory.dim))
         self._last_priority = np.zeros(0)
 
@@ -187,7 +149,7 @@ class PrioritizedPlanner(Planner):
         """Score the pending changes' candidates, pop, verify and back up ``size`` ψ."""
         changes = self._pending.take()
         obs_w, act_w = self._candidates(changes) if changes is not None else self._none()
-        chosen: list[tuple[FloatArray, ...]] = []
+        chosen: list[Evaluated] = []
         n_rand = int(np.count_nonzero(self.rng.random(size) < self.random_share)) \
             if self.random_share else 0
         size_q = size - n_rand
@@ -199,8 +161,8 @@ class PrioritizedPlanner(Planner):
             ev = self._evaluate(obs_q, act_q, obs_w, act_w, changes)
             obs_w, act_w = self._none()
             changes = None  # scored once
-            keep = self._select(ev[4], size_q - n_chosen)
-            chosen.append(tuple(x[keep] for x in (obs_q, act_q, *ev[:4], *ev[5:])))
+            keep = self._select(ev.td, size_q - n_chosen)
+            chosen.append(ev.take(keep))
             n_chosen += keep.size
             passes += 1
         if changes is not None:  # a round of random backups only: score the candidates
@@ -210,85 +172,97 @@ class PrioritizedPlanner(Planner):
         if n_fill > 0:
             o, a = self._draw(n_fill)
             self.stats.fallback_backups += n_fill - n_rand
-            ev = self._evaluate(o, a, *self._none(), None)
-            chosen.append((o, a, *ev[:4], *ev[5:]))
-        if not chosen or sum(c[0].shape[0] for c in chosen) == 0:
+            chosen.append(self._evaluate(o, a, *self._none(), None))
+        if not chosen or sum(c.obs.shape[0] for c in chosen) == 0:
             return 0  # nothing worth a backup: this step's planning ends
-        obs_b, act_b, nxt, r, p, q_next = (
-            np.concatenate(c) for c in zip(*(c[:6] for c in chosen), strict=True))
-        res = self.backup(obs_b, act_b, outcome=(nxt, r, p), q_next=q_next,
-                          neighbours=_stack_neighbours([c[6:] for c in chosen]))
-        self._pending.add(res.indices, res.delta_q, obs_b)
-        return int(obs_b.shape[0])
+        rows = Evaluated.concat(chosen)
+        res = self.backup(rows.obs, rows.act,
+                          outcome=MeanNext(rows.next_obs, rows.reward, rows.p_terminated),
+                          q_next=rows.q_next, neighbours=rows.neighbours)
+        self._pending.add(res.indices, res.delta_q, rows.obs)
+        return int(rows.obs.shape[0])
 
     def _evaluate(self, obs_q: FloatArray, act_q: FloatArray, obs_w: FloatArray,
-                  act_w: FloatArray, changes: _Changes | None) -> tuple[Any, ...]:
+                  act_w: FloatArray, changes: Changes | None) -> Evaluated:
         """One model call and one memory query of each kind for backup rows and candidates.
 
         For the ``q`` rows to back up: their outcome, ``Q̂(ŝ′, â′)`` and ``Q̂(ψ)``, so the
-        actual TD error is known before the update. For the ``w`` candidates: their
-        priorities from ``changes``, pushed onto the queue. Returns
-        ``(next_obs, reward, p_term, q_next, td, ids, d2, g)`` of the ``q`` rows, the last
-        three their own dense neighbours, handed to their update (no second query).
+        actual TD error is known before the update, and their own dense neighbours, handed
+        to their update (no second query). For the ``w`` candidates: their priorities from
+        ``changes``, pushed onto the queue (:meth:`_score`).
         """
         t0 = time.perf_counter()
         nq = obs_q.shape[0]
         obs, act = np.concatenate([obs_q, obs_w]), np.concatenate([act_q, act_w])
         if obs.shape[0] == 0:
-            return (np.zeros((0, self._od)), *(np.zeros(0) for _ in range(4)),
-                    np.zeros((0, 1), dtype=np.int64), np.zeros((0, 1)), np.zeros((0, 1)))
+            return Evaluated.empty(self._od, self._ad)
         out = self.model.mean_next(obs, act)
-        nxt, r, p = np.atleast_2d(out[0]), np.atleast_1d(out[1]), np.atleast_1d(out[2])
-        dtheta = changes[3] if changes is not None else None
-        w_out = w_own = np.zeros(0, dtype=np.int64)
-        if changes is not None:
-            near = self._near(nxt[nq:], None, changes[0])
-            if dtheta is not None:  # a model change may reach any candidate
-                moves = self._model_moves(dtheta, obs_w, act_w)
-                near |= moves
-                if not moves.any():
-                    dtheta = None
-            w_out = np.flatnonzero(near)
-            if self.own_change:
-                w_own = np.flatnonzero(self._near(obs_w, act_w, changes[0]))
-        self.stats.priority_queried += w_out.size + w_own.size
-        rows = np.concatenate([np.arange(nq), nq + w_out])
+        nxt = np.atleast_2d(out.next_obs)
+        r, p = np.atleast_1d(out.reward), np.atleast_1d(out.p_terminated)
+        reach = self._reach(nxt[nq:], obs_w, act_w, changes)
+        self.stats.priority_queried += reach.out.size + reach.own.size
+        rows = np.concatenate([np.arange(nq), nq + reach.out])
         m = rows.size
-        ids = np.zeros((0, 1), dtype=np.int64)
-        d2 = np.zeros((0, 1))
-        g = np.zeros((0, 1))
+        nb = DenseNeighbours.empty()
         a_hat = np.zeros((0, self._ad))
-        if m or w_own.size:
+        if m or reach.own.size:
             a_hat = pick_actions(self.memory, nxt[rows], self.next_action) if m else a_hat
-            ids, d2, g = self.memory.smooth_dense(
-                np.concatenate([nxt[rows], obs_q, obs_w[w_own]]),
-                np.concatenate([a_hat, act_q, act_w[w_own]]))
+            nb = DenseNeighbours(*self.memory.smooth_dense(
+                np.concatenate([nxt[rows], obs_q, obs_w[reach.own]]),
+                np.concatenate([a_hat, act_q, act_w[reach.own]])))
         # the backup rows' own neighbours go to their update unchanged; the others are read
         # with non-neighbours as empty slots
-        own_nb = (ids[m:m + nq], d2[m:m + nq], g[m:m + nq])
-        ids = np.where(np.isfinite(d2), ids, -1)
+        own_nb = nb.take(slice(m, m + nq))
+        ids, g = np.where(np.isfinite(nb.d2), nb.ids, -1), nb.g
         q_next = smoothed_values(self.memory, ids[:nq], g[:nq])
         td = bellman_target(r[:nq], p[:nq], q_next, self.gamma) - smoothed_values(
             self.memory, ids[m:m + nq], g[m:m + nq])
         t1 = time.perf_counter()
         self.stats.backup_s += t1 - t0
         if changes is not None:
-            total = np.zeros(obs_w.shape[0])
-            if w_out.size:
-                k = nq + w_out
-                total[w_out] = priority_terms(
-                    self.memory, self.model, obs[k], act[k], nxt[k], p[k], a_hat[nq:],
-                    ids[nq:m], g[nq:m], gamma=self.gamma, changed_ids=changes[0],
-                    delta_q=changes[1], delta_theta=dtheta, model_term=self.model_term,
-                    rng=self.rng, n_samples=self.n_score_samples,
-                    change=None if dtheta is None else MeanNext(
-                        *(np.asarray(x)[w_out] for x in self._change))).total
-            if w_own.size:
-                total[w_own] -= q_change_term(g[m + nq:], ids[m + nq:], changes[0],
-                                              changes[1], 1.0)
-            self._push(obs_w, act_w, np.abs(total))
+            self._score(obs_w, act_w, changes, reach, Outcomes(
+                nxt[rows[nq:]], p[rows[nq:]], a_hat[nq:], ids[nq:m], g[nq:m]),
+                ids[m + nq:], g[m + nq:])
             self.stats.priority_s += time.perf_counter() - t1
-        return nxt[:nq], r[:nq], p[:nq], q_next, td, *own_nb
+        return Evaluated(obs_q, act_q, nxt[:nq], r[:nq], p[:nq], q_next, td, own_nb)
+
+    def _reach(self, nxt_w: FloatArray, obs_w: FloatArray, act_w: FloatArray,
+               changes: Changes | None) -> Reach:
+        """The candidates that get priority terms: those whose outcome is near a changed
+        instance or whose model terms may reach the threshold, and (``own_change``) those
+        near one themselves."""
+        none = np.zeros(0, dtype=np.int64)
+        if changes is None:
+            return Reach(none, none, None, None)
+        near = self._near(nxt_w, None, changes.ids)
+        dtheta, change = changes.delta_theta, None
+        if dtheta is not None:  # a model change may reach any candidate
+            full = self.model.mean_change(dtheta, obs_w, act_w)
+            moves = self._model_moves(full)
+            near |= moves
+            if not moves.any():
+                dtheta = None
+        out = np.flatnonzero(near)
+        if dtheta is not None:
+            change = MeanNext(*(np.asarray(x)[out] for x in full))
+        own = np.flatnonzero(self._near(obs_w, act_w, changes.ids)) if self.own_change else none
+        return Reach(out, own, dtheta, change)
+
+    def _score(self, obs_w: FloatArray, act_w: FloatArray, changes: Changes, reach: Reach,
+               outcomes: Outcomes, own_ids: NDArray[np.int64], own_g: FloatArray) -> None:
+        """Push the candidates' priorities ``|terms|`` onto the queue."""
+        total = np.zeros(obs_w.shape[0])
+        if reach.out.size:
+            k = reach.out
+            total[k] = priority_terms(
+                self.memory, self.model, obs_w[k], act_w[k], outcomes.next_obs,
+                outcomes.p_terminated, outcomes.a_hat, outcomes.ids, outcomes.g,
+                gamma=self.gamma, changed_ids=changes.ids, delta_q=changes.delta_q,
+                delta_theta=reach.delta_theta, model_term=self.model_term, rng=self.rng,
+                n_samples=self.n_score_samples, change=reach.change).total
+        if reach.own.size:
+            total[reach.own] -= q_change_term(own_g, own_ids, changes.ids, changes.delta_q, 1.0)
+        self._push(obs_w, act_w, np.abs(total))
 
     def _select(self, td: FloatArray, size: int) -> NDArray[np.int64]:
         """The popped rows to back up, by their verified priority ``min(priority, |δ|)``.
@@ -323,6 +297,7 @@ class PrioritizedPlanner(Planner):
     # -- pieces --------------------------------------------------------------------------
 
     def _none(self) -> tuple[FloatArray, FloatArray]:
+        """No ψ: empty ``obs`` and ``act``."""
         return np.zeros((0, self._od)), np.zeros((0, self._ad))
 
     def _pop(self, n: int) -> tuple[FloatArray, FloatArray]:
@@ -337,29 +312,32 @@ class PrioritizedPlanner(Planner):
         psi = self._scaler.inverse_transform(pts)
         return psi[:, : self._od], psi[:, self._od:]
 
-    def _candidates(self, changes: _Changes) -> tuple[FloatArray, FloatArray]:
+    def _candidates(self, changes: Changes) -> tuple[FloatArray, FloatArray]:
         """``W = PickRandomPsi ∪ UseMCMCForPsi(states)`` of the paper's update-priorities,
         plus (with ``own_change``) the ``n_neighbours`` most changed instances themselves."""
         t0 = time.perf_counter()
         parts = [self.candidates.draw(self.n_random, self.rng)] if self.n_random else []
         if self.n_predecessors and getattr(self.model, "is_fitted", True):
-            parts.append(self._predecessors(changes[2]))
-        if self.own_change and self.n_neighbours and changes[0].size:
-            top = changes[0][np.argsort(-np.abs(changes[1]))[: self.n_neighbours]]
+            parts.append(self._predecessors(changes.states))
+        if self.own_change and self.n_neighbours and changes.ids.size:
+            top = changes.ids[np.argsort(-np.abs(changes.delta_q))[: self.n_neighbours]]
             psi = self._scaler.inverse_transform(self.memory.points_[np.unique(top)])
             parts.append((psi[:, : self._od], psi[:, self._od:]))
-        out = (np.concatenate([q[0] for q in parts]), np.concatenate([q[1] for q in parts])) \
-            if parts else self._none()
+        out = self._none()
+        if parts:
+            obs_parts, act_parts = zip(*parts, strict=True)
+            out = (np.concatenate(obs_parts), np.concatenate(act_parts))
         self.stats.candidates_s += time.perf_counter() - t0
         return out
 
     def _predecessors(self, states: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``UseMCMCForPsi(states)``: likely predecessors inside the state box."""
         model = self.model
         sd = np.sqrt([model.noise_var_[n] for n in model.structure.next_state_nodes])
         sigma = widened_sigma(sd, self.memory.tau, self.candidates.states.range)
         prior = self.candidates.states
         obs, act = self.predecessors.sample(
-            states, self.n_predecessors, lambda s, a: model.mean_next(s, a)[0], sigma,
+            states, self.n_predecessors, lambda s, a: model.mean_next(s, a).next_obs, sigma,
             prior.mean, prior.std, self.candidates.act_low, self.candidates.act_high, self.rng)
         # p(ψ) is zero outside the state box: such a "predecessor" is a state the episode
         # has already left (CC-B's x beyond the world's edge). Backed up, it would pull the
@@ -385,17 +363,14 @@ class PrioritizedPlanner(Planner):
         out: NDArray[np.bool_] = (d2.min(axis=1) <= self._reach2 * (1.0 + 1e-9) + 1e-12)
         return out
 
-    def _model_moves(self, delta_theta: Mapping[str, FloatArray], obs: FloatArray,
-                     act: FloatArray) -> NDArray[np.bool_]:
+    def _model_moves(self, change: MeanNext) -> NDArray[np.bool_]:
         """Candidates whose model terms may reach the threshold (a screen).
 
         ``|Δr̂| + γ|Δp|·max|Q| + γ‖Δμ‖·G`` with ``Δμ`` in scaled units and ``G = 2 (max Q −
         min Q)/τ`` (the whole value range over half a kernel width, steeper than the values
         vary in practice) stands in for the model terms, so that a converged model's tiny Δθ
-        costs no memory query. The mean change is kept for :meth:`_evaluate`.
+        costs no memory query. ``change`` is the model's mean change at the candidates.
         """
-        change = self.model.mean_change(delta_theta, obs, act)
-        self._change = change
         vals = self.memory.values_
         q_max = float(np.max(np.abs(vals), initial=abs(self.memory.q0)))
         spread = float(np.ptp(vals)) if vals.size else 0.0
@@ -406,6 +381,7 @@ class PrioritizedPlanner(Planner):
         return moves
 
     def _push(self, obs: FloatArray, act: FloatArray, priority: FloatArray) -> None:
+        """Queue the candidates ``(obs, act)`` with ``priority`` (below the threshold: refused)."""
         if priority.size:
             self.queue.push_batch(self._scaler.transform(np.concatenate([obs, act], axis=1)),
                                   priority)
