@@ -23,7 +23,7 @@ from scripted_env import ScriptedEnv
 
 import lazyrl  # noqa: F401  (registers the lazyrl envs)
 from lazyrl.agents import make_agent
-from lazyrl.model import structure_for
+from lazyrl.envs import structure_for
 
 CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
     **{name: (name, {}) for name in ("kr-q", "lwr-q", "nn-q", "ps", "dyna", "lookahead")},

@@ -10,7 +10,7 @@ import lazyrl  # noqa: F401  (registers the envs)
 from lazyrl.agents import make_agent
 from lazyrl.agents.base import BaseAgent
 from lazyrl.agents.model_based import ModelBasedAgent
-from lazyrl.model import structure_for
+from lazyrl.envs import structure_for
 
 CC = "lazyrl/CartCentering-v0"
 

@@ -295,7 +295,7 @@ def test_an_agent_of_another_class_is_named(tmp_path: Path) -> None:
 def test_a_feature_given_as_a_callable_cannot_be_saved_and_nothing_is_lost(
     tmp_path: Path,
 ) -> None:
-    from lazyrl.model import structure_for
+    from lazyrl.envs import structure_for
     from lazyrl.model.structure import Node, Structure
 
     env = gym.make(CC)

@@ -1,4 +1,4 @@
-"""Cart-centering envs CC-A / CC-B and their LQR reference (DOMAINS.md §1, §5, §8.2, §8.4)."""
+"""Cart-centering envs CC-A / CC-B and their LQR reference (docs/domains.md §1, §5, §8.2, §8.4)."""
 
 from __future__ import annotations
 
@@ -10,17 +10,18 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import lazyrl
+from lazyrl.agents.reference import LQRAgent
 from lazyrl.envs.cart_centering import (
     CartCenteringEnv,
-    CartCenteringLQR,
     CartCenteringSmallEnv,
-    discrete_lqr,
     in_world,
+    lqr_controller,
     reward,
     terminal,
     transition,
     zoh_matrices,
 )
+from lazyrl.envs.control import LinearFeedback, discrete_lqr
 
 IDS = ("lazyrl/CartCenteringSmall-v0", "lazyrl/CartCentering-v0")
 HORIZON = {"lazyrl/CartCenteringSmall-v0": 50, "lazyrl/CartCentering-v0": 40}
@@ -224,18 +225,19 @@ def test_render_rgb_array() -> None:
     ],
 )
 def test_lqr_gain_is_the_riccati_solution(env_id: str, gain: list[float]) -> None:
-    agent = lazyrl.make_agent("lqr", gym.make(env_id))
-    assert isinstance(agent, CartCenteringLQR)
-    np.testing.assert_allclose(agent.K_, [gain], atol=5e-5)
+    env = gym.make(env_id)
+    agent = lazyrl.make_agent("lqr", env)
+    assert isinstance(agent, LQRAgent) and isinstance(agent.law, LinearFeedback)
+    np.testing.assert_allclose(agent.law.K, [gain], atol=5e-5)
     # independently: the fixed point of the Riccati recursion from P = Q
-    A, B = zoh_matrices(agent.dt)
+    A, B = zoh_matrices(env.unwrapped.dt)
     Q, R = np.diag([1.0, 0.0]), np.eye(1)
     P = Q.copy()
     for _ in range(2000):
         K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
         P = Q + A.T @ P @ (A - B @ K)
-    np.testing.assert_allclose(agent.P_, P, rtol=1e-8)
-    np.testing.assert_allclose(agent.K_, K, rtol=1e-8)
+    np.testing.assert_allclose(agent.law.P, P, rtol=1e-8)
+    np.testing.assert_allclose(agent.law.K, K, rtol=1e-8)
 
 
 def test_discounted_gain_matches_discounted_recursion() -> None:
@@ -250,12 +252,13 @@ def test_discounted_gain_matches_discounted_recursion() -> None:
     np.testing.assert_allclose(P, P_it, rtol=1e-8)
     np.testing.assert_allclose(K, K_it, rtol=1e-8)
     env = gym.make(IDS[0])
-    assert lazyrl.make_agent("lqr", env, gamma=gamma).K_ == pytest.approx(K)
+    assert lazyrl.make_agent("lqr", env, gamma=gamma).law.K == pytest.approx(K)
+    assert lqr_controller(env, gamma=gamma).K == pytest.approx(K)
     with pytest.raises(ValueError, match="gamma"):
-        CartCenteringLQR(env, gamma=1.5)
+        LQRAgent(env, gamma=1.5)
 
 
-def _rollout(env: gym.Env, agent: CartCenteringLQR, state: tuple[float, float]) -> float:
+def _rollout(env: gym.Env, agent: LQRAgent, state: tuple[float, float]) -> float:
     obs, _ = env.reset(options={"state": state})
     total = 0.0
     while True:
@@ -274,7 +277,7 @@ def test_lqr_return_from_one(env_id: str, expected: float) -> None:
     agent = lazyrl.make_agent("lqr", env)
     total = _rollout(env, agent, (1.0, 0.0))
     assert total == pytest.approx(expected, abs=1e-3)
-    assert total == pytest.approx(agent.predicted_return([1.0, 0.0]), abs=1e-3)
+    assert total == pytest.approx(agent.law.predicted_return([1.0, 0.0]), abs=1e-3)
 
 
 def test_lqr_return_scales_with_the_start_on_cc_a() -> None:
@@ -304,6 +307,8 @@ def test_lqr_action_is_clipped_and_rejects_other_envs() -> None:
     env = gym.make(IDS[1])
     agent = lazyrl.make_agent("lqr", env)
     np.testing.assert_array_equal(agent.predict([2.0, 2.0]), [-1.0])
-    np.testing.assert_allclose(agent.predict([0.1, 0.0]), -agent.K_ @ [0.1, 0.0])
+    np.testing.assert_allclose(agent.predict([0.1, 0.0]), -agent.law.K @ [0.1, 0.0])
     with pytest.raises(TypeError, match="cart-centering"):
-        CartCenteringLQR(gym.make("MountainCarContinuous-v0"))
+        lqr_controller(gym.make("MountainCarContinuous-v0"))
+    with pytest.raises(ValueError, match="no controller for Continuous_MountainCarEnv"):
+        LQRAgent(gym.make("MountainCarContinuous-v0"))

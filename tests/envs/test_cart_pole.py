@@ -1,4 +1,4 @@
-"""Continuous-force cart-pole and its LQR reference (DOMAINS.md §2, §8.5)."""
+"""Continuous-force cart-pole and its LQR reference (docs/domains.md §2, §8.5)."""
 
 from __future__ import annotations
 
@@ -11,11 +11,12 @@ from gymnasium.envs.classic_control import CartPoleEnv
 from gymnasium.utils.env_checker import check_env
 
 import lazyrl
+from lazyrl.agents.reference import LQRAgent
 from lazyrl.envs.cart_pole import (
     THETA_THRESHOLD,
-    CartPoleLQR,
     ContinuousCartPoleEnv,
     linearize,
+    lqr_controller,
     reward,
     running_cost,
     terminal,
@@ -24,7 +25,7 @@ from lazyrl.envs.cart_pole import (
 
 ENV_ID = "lazyrl/CartPole-v0"
 WRAPPER_WARNING = "is different from the unwrapped version"
-# The force is in newtons, F ∈ [−10, 10] (DOMAINS.md §8.5), so check_env's advice to use a
+# The force is in newtons, F ∈ [−10, 10] (docs/domains.md §8.5), so check_env's advice to use a
 # normalized action box is expected; every other warning is a failure.
 NORMALIZE_WARNING = "we recommend using a symmetric and normalized space"
 
@@ -249,10 +250,10 @@ def test_render_rgb_array() -> None:
 
 def test_lqr_gain_solves_the_riccati_equation() -> None:
     agent = lazyrl.make_agent("lqr", gym.make(ENV_ID))
-    assert isinstance(agent, CartPoleLQR)
+    assert isinstance(agent, LQRAgent)
     A, B = linearize()
     Q, R = np.diag([0.01, 0.01, 1.0, 0.1]), np.array([[0.001 / 100]])
-    P, K = agent.P_, agent.K_
+    P, K = agent.law.P, agent.law.K
     residual = A.T @ P @ A - P - A.T @ P @ B @ np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A) + Q
     np.testing.assert_allclose(residual, 0.0, atol=1e-8 * np.abs(P).max())
     np.testing.assert_allclose(K, np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A), rtol=1e-10)
@@ -274,7 +275,7 @@ def test_lqr_balances_every_seeded_episode() -> None:
 
 
 def test_lqr_clips_and_rejects_other_envs() -> None:
-    agent = CartPoleLQR(gym.make(ENV_ID))
+    agent = LQRAgent(gym.make(ENV_ID))
     np.testing.assert_array_equal(agent.predict([0.0, 0.0, 0.2, 3.0]), [10.0])
     with pytest.raises(TypeError, match="ContinuousCartPoleEnv"):
-        CartPoleLQR(gym.make("lazyrl/CartCentering-v0"))
+        lqr_controller(gym.make("lazyrl/CartCentering-v0"))

@@ -1,4 +1,4 @@
-"""Tests of the lane-following env, its pure dynamics, road and LQR (DOMAINS.md §3.2, §8.6,
+"""Tests of the lane-following env, its pure dynamics, road and LQR (docs/domains.md §3.2, §8.6,
 §8.17)."""
 
 from __future__ import annotations
@@ -11,10 +11,12 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import lazyrl
+from lazyrl.agents.reference import LQRAgent
 from lazyrl.envs.lane_following import (
     LaneFollowingEnv,
-    LaneFollowingLQR,
+    LaneKeepingLaw,
     Road,
+    lqr_controller,
     lqr_gain,
     reward,
     terminal,
@@ -222,7 +224,7 @@ def test_lqr_gain_matches_riccati_iteration_and_spec() -> None:
         k = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
         p = q + a.T @ p @ (a - b @ k)
     np.testing.assert_allclose(lqr_gain(), k[0], rtol=1e-8)
-    np.testing.assert_allclose(lqr_gain(), [0.068, 0.696], atol=1e-3)  # DOMAINS.md §8.17
+    np.testing.assert_allclose(lqr_gain(), [0.068, 0.696], atol=1e-3)  # docs/domains.md §8.17
     k3 = lqr_gain(tau_delta=0.2)
     a3 = np.array([[1, 2.5, 0], [0, 1, 2.5 / 2.7], [0, 0, 0.5]]) - np.array([[0], [0], [0.5]]) * k3
     assert np.max(np.abs(np.linalg.eigvals(a3))) < 1
@@ -232,7 +234,8 @@ def test_lqr_gain_matches_riccati_iteration_and_spec() -> None:
 def test_lqr_never_departs(lag: bool) -> None:
     env = gym.make(ENV_ID, steering_lag=lag)
     agent = lazyrl.make_agent("lqr", env, seed=0)
-    assert isinstance(agent, LaneFollowingLQR)
+    assert isinstance(agent, LQRAgent) and isinstance(agent.law, LaneKeepingLaw)
+    assert agent.law.steering_lag is lag
     agent.learn(env, trials=5)
     assert [h["failure"] for h in agent.history_] == [0] * 5
     assert [h["lane_departure"] for h in agent.history_] == [0] * 5
@@ -254,7 +257,7 @@ def test_lqr_feed_forward_holds_the_centre_of_a_long_arc(lag: bool) -> None:
         radius=(500.0, 500.0),
         start_s_range=0.0,
     )
-    agent = LaneFollowingLQR(env)
+    agent = LQRAgent(env)
     obs, _ = env.reset(seed=0, options={"state": (0.3, 0.0, 0.0, 0.0, 0.0)[: 5 if lag else 4]})
     late = []
     for t in range(600):
@@ -272,8 +275,10 @@ def test_lqr_feed_forward_holds_the_centre_of_a_long_arc(lag: bool) -> None:
 
 
 def test_lqr_refuses_other_envs() -> None:
-    with pytest.raises(TypeError):
-        LaneFollowingLQR(gym.make("lazyrl/Tailgating-v0"))
+    with pytest.raises(TypeError, match="LaneFollowingEnv"):
+        lqr_controller(gym.make("lazyrl/Tailgating-v0"))
+    with pytest.raises(ValueError, match="no controller for TailgatingEnv"):
+        LQRAgent(gym.make("lazyrl/Tailgating-v0"))
 
 
 def test_render_frame() -> None:

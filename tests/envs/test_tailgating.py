@@ -1,8 +1,9 @@
 """Tests of the tailgating env, its pure dynamics and the IDM / time-gap references
-(DOMAINS.md §4.2, §8.7, §8.17)."""
+(docs/domains.md §4.2, §8.7, §8.17)."""
 
 from __future__ import annotations
 
+import inspect
 import warnings
 
 import gymnasium as gym
@@ -11,15 +12,18 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import lazyrl
+from lazyrl.agents.reference import IDMAgent, TimeGapAgent
 from lazyrl.envs.tailgating import (
-    IDMController,
+    IDMLaw,
     TailgatingEnv,
-    TimeGapController,
+    TimeGapLaw,
     idm_acceleration,
+    idm_controller,
     lead_acceleration,
     reward,
     safe_distance,
     terminal,
+    time_gap_controller,
     transition,
 )
 
@@ -45,7 +49,7 @@ def test_same_seed_same_rollout_including_lead_braking(braking_rate: float) -> N
     env1 = gym.make(ENV_ID, braking_rate=braking_rate)
     env2 = gym.make(ENV_ID, braking_rate=braking_rate)
     # a time-gap driver with a random perturbation keeps the episode alive
-    agent = TimeGapController(env1)
+    agent = TimeGapAgent(env1)
     noise = np.random.default_rng(0).normal(0, 0.3, size=1200)
     for seed in (0, 3):  # seeds whose default-rate episodes hold braking events
         runs = []
@@ -220,7 +224,7 @@ def test_action_validation_and_clipping() -> None:
 def test_reference_controllers_never_collide(name: str) -> None:
     env = gym.make(ENV_ID)
     agent = lazyrl.make_agent(name, env, seed=0)
-    assert isinstance(agent, IDMController if name == "idm" else TimeGapController)
+    assert isinstance(agent, IDMAgent if name == "idm" else TimeGapAgent)
     agent.learn(env, trials=5)
     assert [h["failure"] for h in agent.history_] == [0] * 5
     assert [h["collision"] for h in agent.history_] == [0] * 5
@@ -230,18 +234,36 @@ def test_reference_controllers_never_collide(name: str) -> None:
 
 def test_controllers_follow_their_laws() -> None:
     env = TailgatingEnv()
-    tg = TimeGapController(env)
+    tg = TimeGapAgent(env)
+    assert isinstance(tg.law, TimeGapLaw)
     assert tg.predict([30.0, 10.0, 1.0])[0] == pytest.approx(0.1 * (30 - 22) + 0.5)
     assert tg.predict([0.5, 30.0, -10.0])[0] == pytest.approx(-6.0, abs=1e-6)
-    idm = IDMController(env)
+    idm = IDMAgent(env)
+    assert isinstance(idm.law, IDMLaw) and (idm.law.v0, idm.law.s0) == (env.v_max, env.s0)
     # free road far behind: IDM's free acceleration toward v0 = v_max
     assert idm.predict([1e6, 0.0, 0.0])[0] == pytest.approx(1.5)
     # at the IDM equilibrium gap s* = s0 + vT (Δv = 0) the interaction cancels the target
     v = 20.0
     a = idm.predict([2.0 + 2.0 * v, v, 0.0])[0]
     assert a == pytest.approx(1.5 * (1 - (v / 33.3) ** 4 - 1.0))
-    with pytest.raises(TypeError):
-        IDMController(gym.make("lazyrl/LaneFollowing-v0"))
+    for controller in (idm_controller, time_gap_controller):
+        with pytest.raises(TypeError, match="TailgatingEnv"):
+            controller(gym.make("lazyrl/LaneFollowing-v0"))
+    with pytest.raises(TypeError, match="TailgatingEnv"):
+        IDMAgent(gym.make("lazyrl/LaneFollowing-v0"))
+
+
+def test_the_agents_take_their_controllers_parameters() -> None:
+    env = TailgatingEnv()
+    idm = lazyrl.make_agent("idm", env, T=1.5, v0=30.0)
+    assert (idm.law.T, idm.law.v0, idm.law.a_max) == (1.5, 30.0, 1.5)
+    assert lazyrl.make_agent("time-gap", env, k2=0.25).law.k2 == 0.25
+    assert list(inspect.signature(IDMAgent).parameters) == [
+        "env", "seed", "T", "a_max", "b", "delta", "v0", "s0"]
+    with pytest.raises(ValueError, match=r"no parameter\(s\) \['k3'\]"):
+        lazyrl.make_agent("time-gap", env, k3=1.0)
+    with pytest.raises(ValueError, match="k1"):
+        TimeGapAgent(env, k1=-1.0)
 
 
 def test_render_frame() -> None:

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from lazyrl.envs import cart_centering as cc
-from lazyrl.model import DPN, ModelEnv, structure_for
+from lazyrl.envs import structure_for
+from lazyrl.model import DPN, ModelEnv
 
 
 @pytest.fixture

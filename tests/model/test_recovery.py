@@ -10,11 +10,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lazyrl.agents.reference import LQRAgent, TimeGapAgent
 from lazyrl.envs import cart_centering as cc
 from lazyrl.envs import cart_pole as cp
-from lazyrl.envs.lane_following import LaneFollowingEnv, LaneFollowingLQR
-from lazyrl.envs.tailgating import TailgatingEnv, TimeGapController
-from lazyrl.model import DPN, structure_for
+from lazyrl.envs import structure_for
+from lazyrl.envs.lane_following import LaneFollowingEnv
+from lazyrl.envs.tailgating import TailgatingEnv
+from lazyrl.model import DPN
 
 N_TRAIN = 2000
 
@@ -145,7 +147,7 @@ def _rmse_ratios(model, train, test) -> dict[str, float]:
 
 def test_lane_following_online_model_matches_least_squares():
     env = LaneFollowingEnv()
-    lqr = LaneFollowingLQR(env)
+    lqr = LQRAgent(env)
     rng = np.random.default_rng(0)
     train = _rollouts(env, lqr.predict, 0.01, N_TRAIN, rng)
     test = _rollouts(env, lqr.predict, 0.01, 1000, rng)
@@ -156,7 +158,7 @@ def test_lane_following_online_model_matches_least_squares():
 
 def test_tailgating_online_model_matches_least_squares():
     env = TailgatingEnv()
-    acc = TimeGapController(env)
+    acc = TimeGapAgent(env)
     rng = np.random.default_rng(0)
     train = _rollouts(env, acc.predict, 1.0, N_TRAIN, rng)
     test = _rollouts(env, acc.predict, 1.0, 1000, rng)

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import json
 
+import gymnasium as gym
 import pytest
 
-from lazyrl.envs import ENV_IDS
-from lazyrl.model import Node, Structure, generic_structure, structure_for
+from lazyrl.envs import ENV_IDS, structure_for
+from lazyrl.model import Node, Structure, generic_structure, generic_structure_for
 
 
 def _nodes(**override: Node) -> tuple[Node, ...]:
@@ -134,3 +135,16 @@ def test_generic_structure_is_a_full_quadratic():
     assert set(s.node_parents("terminated")) == {"next_x0", "next_x1", "next_x2"}
     assert s.node_parents("reward") == ("terminated",)
     assert Structure.from_json(s.to_json()) == s
+
+
+def test_generic_structure_for_reads_an_envs_spaces_and_names():
+    pendulum = gym.make("Pendulum-v1")
+    assert generic_structure_for(pendulum.unwrapped) == generic_structure(
+        ("x0", "x1", "x2"), ("a0",), name="Pendulum-v1")
+    named = gym.make("lazyrl/CartCentering-v0").unwrapped  # has state_names, action_names
+    s = generic_structure_for(named)
+    assert (s.state_names, s.action_names, s.name) == (("x", "v"), ("a",),
+                                                      "lazyrl/CartCentering-v0")
+    assert s == generic_structure(("x", "v"), ("a",), name="lazyrl/CartCentering-v0")
+    with pytest.raises(TypeError, match="Box spaces; the action space of CartPoleEnv"):
+        generic_structure_for(gym.make("CartPole-v1").unwrapped)

@@ -6,11 +6,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from lazyrl.envs import ENV_IDS
+from lazyrl.envs import ENV_IDS, structure_for
 from lazyrl.envs import lane_following as lf
 from lazyrl.envs.structures import tailgating_structure
 from lazyrl.envs.tailgating import TailgatingEnv
-from lazyrl.model import DPN, structure_for
+from lazyrl.model import DPN
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)

@@ -41,8 +41,9 @@ from lazyrl._validation import (
 from lazyrl.action_search import DEFAULT_GRAD_STEPS
 from lazyrl.agents.exploration import DEFAULT_DECAY, DEFAULT_MIN_SCALE, DEFAULT_SCALE
 from lazyrl.agents.instance_sarsa import LWR_RIDGE, InstanceSarsa
+from lazyrl.envs import structure_for
 from lazyrl.memory.learning import check_batch_update
-from lazyrl.model import DPN, Structure, structure_for
+from lazyrl.model import DPN, Structure
 from lazyrl.planning.backup import NEXT_ACTIONS
 from lazyrl.planning.base import Budget, RealStep
 from lazyrl.planning.candidates import RandomCandidates
@@ -75,7 +76,7 @@ class ModelBasedAgent(InstanceSarsa):
     plan_tolerance : float
         The ``|ΔQ|`` below which a growing budget stops at ``backups_per_step`` (0.05).
     structure : Structure, optional
-        The DPN structure; default :func:`lazyrl.model.structure_for` (the expert structure
+        The DPN structure; default :func:`lazyrl.envs.structure_for` (the expert structure
         of a lazyrl env, the generic one otherwise).
     smoother, gamma, kernel, tau, k, radius, alpha, epsilon, min_distance, q0, ridge, \
 max_instances, n_grid, grad_steps, prior_weight, n_extra, obs_bounds, exploration_scale, \

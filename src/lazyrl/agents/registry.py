@@ -129,20 +129,20 @@ def _register_builtins() -> None:
     )
     register_agent(
         "lqr",
-        "lazyrl.agents.reference:make_lqr",
+        "lazyrl.agents.reference:LQRAgent",
         "LQR reference: cart-centering, cart-pole (about upright), lane following "
         "(plus curvature feed-forward)",
         learns=False,
     )
     register_agent(
         "idm",
-        "lazyrl.envs.tailgating:IDMController",
+        "lazyrl.agents.reference:IDMAgent",
         "Intelligent Driver Model reference for tailgating",
         learns=False,
     )
     register_agent(
         "time-gap",
-        "lazyrl.envs.tailgating:TimeGapController",
+        "lazyrl.agents.reference:TimeGapAgent",
         "constant-time-gap ACC law reference for tailgating",
         learns=False,
     )

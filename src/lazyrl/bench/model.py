@@ -24,7 +24,8 @@ from scipy.special import expit
 
 from lazyrl.bench._common import timeit
 from lazyrl.envs import cart_pole as cp
-from lazyrl.model import DPN, structure_for
+from lazyrl.envs import structure_for
+from lazyrl.model import DPN
 from lazyrl.types import FloatArray
 
 TARGET_PREDICTIONS_PER_S = 100_000

@@ -51,11 +51,9 @@ FORMAT_VERSION = 2
 _PLANNER_AGENTS = {"prioritized": "ps", "random": "dyna", "lookahead": "lookahead"}
 _REFERENCE_AGENTS = {
     "lazyrl.agents.reference:RandomAgent": "random",
-    "lazyrl.envs.cart_centering:CartCenteringLQR": "lqr",
-    "lazyrl.envs.cart_pole:CartPoleLQR": "lqr",
-    "lazyrl.envs.lane_following:LaneFollowingLQR": "lqr",
-    "lazyrl.envs.tailgating:IDMController": "idm",
-    "lazyrl.envs.tailgating:TimeGapController": "time-gap",
+    "lazyrl.agents.reference:LQRAgent": "lqr",
+    "lazyrl.agents.reference:IDMAgent": "idm",
+    "lazyrl.agents.reference:TimeGapAgent": "time-gap",
     "lazyrl.agents.neural_q:NeuralQ": "nn-q",
 }
 

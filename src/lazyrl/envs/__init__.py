@@ -1,8 +1,15 @@
 """The paper's four domains (five environments) as Gymnasium environments (§5).
 
 Importing :mod:`lazyrl` registers them under the ``lazyrl/`` namespace; time limits go
-through ``register(max_episode_steps=...)`` (DOMAINS.md §8.1), so a variant with another
+through ``register(max_episode_steps=...)`` (docs/domains.md §8.1), so a variant with another
 horizon passes ``max_episode_steps`` to :func:`gymnasium.make`.
+
+Each domain is a package — ``cart_centering``, ``cart_pole``, ``lane_following``,
+``tailgating`` — of its pure dynamics (``dynamics``), its env (``env``) and its reference
+control law (``control``: plain callables, which :mod:`lazyrl.agents.reference` wraps into
+agents); :mod:`~lazyrl.envs.control` holds what the laws share. The domains' expert DPN
+structures are in :mod:`~lazyrl.envs.structures`, whose :func:`structure_for` picks the
+structure of any env (nothing in this package imports :mod:`lazyrl.agents`).
 """
 
 from __future__ import annotations
@@ -10,6 +17,7 @@ from __future__ import annotations
 from gymnasium.envs.registration import register, registry
 
 from lazyrl.envs._base import LazyEnv
+from lazyrl.envs.structures import structure_for
 
 ENV_IDS: tuple[str, ...] = (
     "lazyrl/CartCenteringSmall-v0",
@@ -37,4 +45,4 @@ def _register_all() -> None:
 
 _register_all()
 
-__all__ = ["ENV_IDS", "LazyEnv"]
+__all__ = ["ENV_IDS", "LazyEnv", "structure_for"]

@@ -1,6 +1,6 @@
 """The expert DPN structures of the five domains, and :func:`structure_for` (paper §3.1, §5).
 
-Each builder writes the structure an expert would supply for its domain (DOMAINS.md §1.5,
+Each builder writes the structure an expert would supply for its domain (docs/domains.md §1.5,
 §2.3, §3.2, §4.2, §8.3): the features under which every node is linear in its
 coefficients — exactly, or up to the domain's process noise and hidden variables. Only the
 features are given; the coefficients (which hold Δt, masses, speeds) are learned. Where a
@@ -13,11 +13,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import partial
-from typing import Any
 
 import gymnasium as gym
 
-from lazyrl.model.structure import REWARD, TERMINATED, Node, Structure, generic_structure
+from lazyrl.envs.cart_centering.env import CartCenteringEnv, CartCenteringSmallEnv
+from lazyrl.envs.cart_pole.env import ContinuousCartPoleEnv
+from lazyrl.envs.lane_following.env import LaneFollowingEnv
+from lazyrl.envs.tailgating.env import TailgatingEnv
+from lazyrl.model.structure import REWARD, TERMINATED, Node, Structure, generic_structure_for
 
 
 def _num(value: float) -> str:
@@ -26,7 +29,7 @@ def _num(value: float) -> str:
 
 
 def cart_centering_structure(name: str = "lazyrl/CartCentering-v0") -> Structure:
-    """The paper's Figure 2 DPN for cart-centering (§5; DOMAINS.md §1.5, §8.3).
+    """The paper's Figure 2 DPN for cart-centering (§5; docs/domains.md §1.5, §8.3).
 
     ``next_x`` on {x, v, a} (true: 1, Δt, ½Δt²), ``next_v`` on {v, a} (1, Δt); the paper's
     inWorld as the Bernoulli ``terminated = 1 − inWorld'`` on {next_x², next_v²} (a
@@ -49,7 +52,7 @@ def cart_centering_structure(name: str = "lazyrl/CartCentering-v0") -> Structure
 def cart_pole_structure(
     masscart: float = 1.0, masspole: float = 0.1, name: str = "lazyrl/CartPole-v0"
 ) -> Structure:
-    """Cart-pole with the exact ``1/d(θ)`` features of DOMAINS.md §2.3.
+    """Cart-pole with the exact ``1/d(θ)`` features of docs/domains.md §2.3.
 
     With ``M = m_c + m_p`` and ``d(θ) = 4/3 − (m_p/M)·cos²θ`` one Euler step is linear in
 
@@ -91,7 +94,7 @@ def cart_pole_structure(
 def lane_following_structure(
     steering_lag: bool = False, name: str = "lazyrl/LaneFollowing-v0"
 ) -> Structure:
-    """Lane following in Frenet coordinates (DOMAINS.md §3.2, §8.6).
+    """Lane following in Frenet coordinates (docs/domains.md §3.2, §8.6).
 
     ``next_e_y`` on {e_y, sin e_ψ} (1, vΔt); ``next_e_psi`` on {e_ψ, tan δ,
     κ·cos e_ψ/(1 − κ·e_y)} (1, vΔt/L, −vΔt) with δ = u, or the state δ with the steering
@@ -121,7 +124,7 @@ def tailgating_structure(
     dt: float = 0.1, v_max: float = 33.3, s0: float = 2.0, h_safe: float = 2.0,
     name: str = "lazyrl/Tailgating-v0",
 ) -> Structure:
-    """Car following (DOMAINS.md §4.2, §8.7).
+    """Car following (docs/domains.md §4.2, §8.7).
 
     With ``u = v + Δt·a`` (the ego speed before its clip to [0, v_max]):
     ``next_g`` on {g, Δv, a} (1, Δt, −½Δt²); ``next_v`` on {v, a, max(u − v_max, 0),
@@ -159,11 +162,6 @@ _BY_ID: dict[str, Callable[[], Structure]] = {
 
 
 def _from_instance(env: gym.Env) -> Structure | None:
-    from lazyrl.envs.cart_centering import CartCenteringEnv, CartCenteringSmallEnv
-    from lazyrl.envs.cart_pole import ContinuousCartPoleEnv
-    from lazyrl.envs.lane_following import LaneFollowingEnv
-    from lazyrl.envs.tailgating import TailgatingEnv
-
     if isinstance(env, CartCenteringSmallEnv):
         return cart_centering_structure("lazyrl/CartCenteringSmall-v0")
     if isinstance(env, CartCenteringEnv):
@@ -177,27 +175,9 @@ def _from_instance(env: gym.Env) -> Structure | None:
     return None
 
 
-def _generic_for(env: gym.Env) -> Structure:
-    sizes = []
-    for what, space in (("observation", env.observation_space), ("action", env.action_space)):
-        if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
-            raise TypeError(
-                f"structure_for needs one-dimensional Box spaces; the {what} space of "
-                f"{type(env).__name__} is {space!r}"
-            )
-        sizes.append(int(space.shape[0]))
-    n_obs, n_act = sizes
-    state: Any = getattr(env, "state_names", ())
-    action: Any = getattr(env, "action_names", ())
-    state_names = tuple(state) if len(state) == n_obs else tuple(f"x{i}" for i in range(n_obs))
-    action_names = tuple(action) if len(action) == n_act else tuple(f"a{i}" for i in range(n_act))
-    spec = getattr(env, "spec", None)
-    return generic_structure(state_names, action_names, name=getattr(spec, "id", None) or
-                             f"generic:{type(env).__name__}")
-
-
 def structure_for(env_or_id: gym.Env | str) -> Structure:
-    """The DPN structure for an env (DESIGN.md "The DPN model").
+    """The DPN structure for an env: its expert structure, or the generic one
+    (docs/design.md "The DPN model"); the default structure of the model-based agents.
 
     Parameters
     ----------
@@ -205,10 +185,11 @@ def structure_for(env_or_id: gym.Env | str) -> Structure:
         An env instance (wrappers are looked through): the shipped expert structure of
         lazyrl's five domains with that instance's constants (masses, Δt, bounds, the
         steering-lag option), or, for any other env with one-dimensional Box spaces, the
-        generic full-quadratic structure of :func:`~lazyrl.model.structure.generic_structure`
-        (names ``x0, x1, …``, ``a0, …``). An id: the expert structure with the domain's
-        default constants; an unknown id is made with :func:`gymnasium.make` to read its
-        spaces.
+        generic full-quadratic structure of
+        :func:`~lazyrl.model.structure.generic_structure_for` (the env's ``state_names`` and
+        ``action_names`` when it has them, else ``x0, x1, …``, ``a0, …``). An id: the
+        expert structure with the domain's default constants; an unknown id is made with
+        :func:`gymnasium.make` to read its spaces.
 
     Returns
     -------
@@ -231,7 +212,7 @@ def structure_for(env_or_id: gym.Env | str) -> Structure:
         raise TypeError(f"structure_for needs a gymnasium.Env or an env id, got {env_or_id!r}")
     base = env_or_id.unwrapped
     known = _from_instance(base)
-    return known if known is not None else _generic_for(base)
+    return known if known is not None else generic_structure_for(base)
 
 
 __all__ = [

@@ -50,7 +50,7 @@ class DPN(NodeFits):
     ----------
     structure : Structure
         The nodes and their features (expert knowledge, e.g. from
-        :func:`lazyrl.model.structure_for`).
+        :func:`lazyrl.envs.structure_for`).
     ridge : float
         λ of the Gaussian nodes' ``A = λ·diag(s²) + Σφφᵀ``, ``s_j²`` the mean square of
         feature j (so λ is unit-free; docs/domains.md §8.10, :mod:`lazyrl.model.estimators`).

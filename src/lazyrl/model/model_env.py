@@ -50,7 +50,8 @@ class ModelEnv(gym.Env[np.ndarray, np.ndarray]):
 
     Examples
     --------
-    >>> from lazyrl.model import DPN, structure_for
+    >>> from lazyrl.envs import structure_for
+    >>> from lazyrl.model import DPN
     >>> env = ModelEnv(DPN(structure_for("lazyrl/CartCentering-v0")))
     >>> obs, info = env.reset(options={"state": (1.0, 0.0)})
     >>> obs, reward, terminated, truncated, info = env.step([0.5])

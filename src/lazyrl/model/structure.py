@@ -1,9 +1,9 @@
 """DPN structures as data: nodes, their kinds and features; validation; JSON (paper §3.1).
 
-A structure is a DAG over next-step nodes (DESIGN.md "The DPN model"). Current-state
+A structure is a DAG over next-step nodes (docs/design.md "The DPN model"). Current-state
 variables carry the env's ``state_names``, action variables its ``action_names``; the
 nodes are ``next_<name>`` for every state variable, ``reward`` (Gaussian) and
-``terminated`` (Bernoulli: 1 when the step ends the episode in failure, DOMAINS.md §8.3).
+``terminated`` (Bernoulli: 1 when the step ends the episode in failure, docs/domains.md §8.3).
 A node's features may use current-state variables, action variables and other nodes,
 as long as the node graph stays acyclic; a bias is always added by the model.
 
@@ -27,14 +27,16 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import gymnasium as gym
+
 from lazyrl.model.expressions import RESERVED_NAMES, FeatureLike, feature_inputs, feature_label
 
 NODE_KINDS: tuple[str, ...] = ("gaussian", "bernoulli")
-"""The conditional distributions a node may have (DESIGN.md "The DPN model")."""
+"""The conditional distributions a node may have (docs/design.md "The DPN model")."""
 REWARD = "reward"
 """Name of the reward node."""
 TERMINATED = "terminated"
-"""Name of the Bernoulli failure-indicator node (DOMAINS.md §8.3)."""
+"""Name of the Bernoulli failure-indicator node (docs/domains.md §8.3)."""
 NEXT_PREFIX = "next_"
 """Prefix of the next-step node of each state variable."""
 
@@ -86,7 +88,7 @@ class Node:
 
 @dataclass(frozen=True)
 class Structure:
-    """A validated DPN structure (paper §3.1; DESIGN.md "The DPN model").
+    """A validated DPN structure (paper §3.1; docs/design.md "The DPN model").
 
     Parameters
     ----------
@@ -298,12 +300,12 @@ def _find_cycle(deps: Mapping[str, set[str]], done: set[str]) -> list[str]:
 def generic_structure(
     state_names: Sequence[str], action_names: Sequence[str], name: str = "generic"
 ) -> Structure:
-    """A default structure for an env without expert knowledge (DESIGN.md "The DPN model").
+    """A default structure for an env without expert knowledge (docs/design.md "The DPN model").
 
     Every next-state node and the reward use all current-state and action variables
     through linear terms, squares and pairwise products (a full quadratic); ``terminated``
     is a Bernoulli node on the next-state variables and their squares (a box-like failure
-    region approximated by an ellipse, DOMAINS.md §8.3).
+    region approximated by an ellipse, docs/domains.md §8.3).
 
     Parameters
     ----------
@@ -322,6 +324,38 @@ def generic_structure(
     return Structure(tuple(state_names), tuple(action_names), tuple(nodes), name=name)
 
 
+def generic_structure_for(env: gym.Env) -> Structure:
+    """:func:`generic_structure` over an env's variables: any env with one-dimensional Box
+    observation and action spaces.
+
+    The variables take the env's ``state_names`` and ``action_names`` when it has them (as
+    lazyrl's envs do) and they fit the spaces, else ``x0, x1, …`` and ``a0, …``; the name
+    is the env's id, or ``generic:<class name>``. Wrappers are not looked through: pass
+    ``env.unwrapped`` for the names of a wrapped env.
+
+    Raises
+    ------
+    TypeError
+        For an env whose spaces are not one-dimensional Boxes.
+    """
+    sizes = []
+    for what, space in (("observation", env.observation_space), ("action", env.action_space)):
+        if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+            raise TypeError(
+                f"a generic DPN structure needs one-dimensional Box spaces; the {what} space of "
+                f"{type(env).__name__} is {space!r}"
+            )
+        sizes.append(int(space.shape[0]))
+    n_obs, n_act = sizes
+    state: Any = getattr(env, "state_names", ())
+    action: Any = getattr(env, "action_names", ())
+    state_names = tuple(state) if len(state) == n_obs else tuple(f"x{i}" for i in range(n_obs))
+    action_names = tuple(action) if len(action) == n_act else tuple(f"a{i}" for i in range(n_act))
+    spec = getattr(env, "spec", None)
+    return generic_structure(state_names, action_names, name=getattr(spec, "id", None) or
+                             f"generic:{type(env).__name__}")
+
+
 __all__ = [
     "NEXT_PREFIX",
     "NODE_KINDS",
@@ -330,5 +364,6 @@ __all__ = [
     "Node",
     "Structure",
     "generic_structure",
+    "generic_structure_for",
     "next_name",
 ]

@@ -1,187 +1,21 @@
-"""Cart-pole balancing with a continuous force, and its LQR reference (DOMAINS.md §2, §8.5).
+"""The cart-pole environment with a continuous force (docs/domains.md §2.2, §8.5).
 
-Gymnasium's frictionless cart-pole equations (correct without friction, Florian 2007),
-explicit Euler with τ = 0.02 s, one decision per Euler step, and a bounded continuous
-force instead of Gymnasium's two fixed pushes. The pure functions :func:`transition`,
-:func:`reward` and :func:`terminal` hold the true dynamics for tests and for the DPN
-structure (whose exact features are in DOMAINS.md §2.3); :func:`linearize` and
-:class:`CartPoleLQR` give the reference controller.
+Gymnasium's ``CartPole`` physics (:mod:`lazyrl.envs.cart_pole.dynamics`) with a bounded
+continuous force instead of Gymnasium's two fixed pushes.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-from lazyrl._validation import check_choice, check_discount, check_positive
-from lazyrl.agents.reference import ReferenceAgent
+import lazyrl.envs.cart_pole.dynamics as dyn
+from lazyrl._validation import check_choice, check_positive
 from lazyrl.envs._base import LazyEnv
-from lazyrl.envs._control import discrete_lqr, unwrapped_env
 from lazyrl.types import FloatArray
-
-GRAVITY = 9.8  # g [m/s²], Gymnasium's value
-MASSCART = 1.0  # m_c [kg]
-MASSPOLE = 0.1  # m_p [kg]
-LENGTH = 0.5  # l [m]: HALF the pole's length (the pivot-to-centre distance)
-TAU = 0.02  # Euler step τ [s] = one decision
-FORCE_MAX = 10.0  # |F| ≤ 10 N, Gymnasium's force_mag
-X_THRESHOLD = 2.4  # |x| > 2.4 m fails
-THETA_THRESHOLD = 12 * 2 * math.pi / 360  # |θ| > 12° (0.2094 rad, Gymnasium's exact value) fails
-COST_WEIGHTS = (0.01, 0.01, 1.0, 0.1, 0.001)  # on x², ẋ², θ², θ̇², (F/F_max)² (DOMAINS §8.5)
-
-
-def transition(
-    state: ArrayLike,
-    force: ArrayLike,
-    *,
-    tau: float = TAU,
-    gravity: float = GRAVITY,
-    masscart: float = MASSCART,
-    masspole: float = MASSPOLE,
-    length: float = LENGTH,
-) -> FloatArray:
-    """One explicit-Euler step of Gymnasium's frictionless cart-pole (DOMAINS.md §2.1).
-
-    .. math::
-
-        T = \\frac{F + m_p l \\dot\\theta^2 \\sin\\theta}{M},\\quad
-        \\ddot\\theta = \\frac{g \\sin\\theta - \\cos\\theta\\, T}
-                            {l\\,(4/3 - m_p \\cos^2\\theta / M)},\\quad
-        \\ddot x = T - \\frac{m_p l \\ddot\\theta \\cos\\theta}{M}
-
-    then ``x += τẋ, ẋ += τẍ, θ += τθ̇, θ̇ += τθ̈`` with the old values on the right.
-
-    Parameters
-    ----------
-    state : (..., 4) array_like
-        ``(x, ẋ, θ, θ̇)``, θ = 0 upright, positive θ leaning towards +x.
-    force : (..., 1) array_like
-        The force F [N] on the cart (not clipped here).
-    tau, gravity, masscart, masspole, length : float
-        Constants; ``length`` is half the pole length.
-
-    Returns
-    -------
-    next_state : (..., 4) float64 array
-    """
-    s = np.asarray(state, dtype=np.float64)
-    f = np.asarray(force, dtype=np.float64)[..., 0]
-    x, x_dot, theta, theta_dot = s[..., 0], s[..., 1], s[..., 2], s[..., 3]
-    total_mass = masscart + masspole
-    polemass_length = masspole * length
-    cos, sin = np.cos(theta), np.sin(theta)
-    temp = (f + polemass_length * theta_dot**2 * sin) / total_mass
-    theta_acc = (gravity * sin - cos * temp) / (
-        length * (4.0 / 3.0 - masspole * cos**2 / total_mass)
-    )
-    x_acc = temp - polemass_length * theta_acc * cos / total_mass
-    return np.stack(
-        (
-            x + tau * x_dot,
-            x_dot + tau * x_acc,
-            theta + tau * theta_dot,
-            theta_dot + tau * theta_acc,
-        ),
-        axis=-1,
-    )
-
-
-def terminal(
-    next_state: ArrayLike,
-    x_threshold: float = X_THRESHOLD,
-    theta_threshold: float = THETA_THRESHOLD,
-) -> NDArray[np.bool_]:
-    """True where the cart left the track (``|x| > x_threshold``) or the pole fell
-    (``|θ| > theta_threshold``), the two failures of §8.5.
-
-    Parameters
-    ----------
-    next_state : (..., 4) array_like
-
-    Returns
-    -------
-    (...) bool array
-    """
-    s = np.asarray(next_state, dtype=np.float64)
-    return (np.abs(s[..., 0]) > x_threshold) | (np.abs(s[..., 2]) > theta_threshold)
-
-
-def running_cost(
-    state: ArrayLike,
-    force: ArrayLike,
-    weights: ArrayLike = COST_WEIGHTS,
-    force_max: float = FORCE_MAX,
-) -> FloatArray:
-    """``w_x x² + w_ẋ ẋ² + w_θ θ² + w_θ̇ θ̇² + w_F (F/F_max)²`` on the state before the step.
-
-    Returns
-    -------
-    (...) float64 array
-    """
-    s = np.asarray(state, dtype=np.float64)
-    f = np.asarray(force, dtype=np.float64)[..., 0] / force_max
-    w = np.asarray(weights, dtype=np.float64)
-    return np.asarray((s * s) @ w[:4] + w[4] * f * f, dtype=np.float64)
-
-
-def reward(
-    state: ArrayLike,
-    force: ArrayLike,
-    next_state: ArrayLike,
-    *,
-    weights: ArrayLike = COST_WEIGHTS,
-    force_max: float = FORCE_MAX,
-    x_threshold: float = X_THRESHOLD,
-    theta_threshold: float = THETA_THRESHOLD,
-    penalty: float = 100.0,
-) -> FloatArray:
-    """Running cost plus an additive failure penalty (DOMAINS.md §8.0, §8.5).
-
-    .. math:: r = -(\\theta^2 + 0.1\\dot\\theta^2 + 0.01\\dot x^2 + 0.01 x^2
-              + 0.001 (F/10)^2) - 100\\cdot\\mathrm{failure}(s')
-
-    Returns
-    -------
-    (...) float64 array
-    """
-    failed = terminal(next_state, x_threshold, theta_threshold).astype(np.float64)
-    return -running_cost(state, force, weights, force_max) - penalty * failed
-
-
-def linearize(
-    *,
-    tau: float = TAU,
-    gravity: float = GRAVITY,
-    masscart: float = MASSCART,
-    masspole: float = MASSPOLE,
-    length: float = LENGTH,
-) -> tuple[FloatArray, FloatArray]:
-    """Analytic Jacobians of :func:`transition` at the upright equilibrium (0, 0, 0, 0), F = 0.
-
-    With ``M = m_c + m_p`` and ``d₀ = 4/3 − m_p/M``: ``∂θ̈/∂θ = g/(l d₀)``,
-    ``∂θ̈/∂F = −1/(M l d₀)``, ``∂ẍ/∂θ = −m_p g/(M d₀)``, ``∂ẍ/∂F = 1/M + m_p/(M² d₀)``;
-    the Euler step gives ``A_d = I + τ·A_c``, ``B_d = τ·B_c``.
-
-    Returns
-    -------
-    A_d : (4, 4) array
-    B_d : (4, 1) array
-    """
-    total_mass = masscart + masspole
-    d0 = 4.0 / 3.0 - masspole / total_mass
-    A_c = np.zeros((4, 4))
-    A_c[0, 1] = 1.0
-    A_c[2, 3] = 1.0
-    A_c[3, 2] = gravity / (length * d0)
-    A_c[1, 2] = -masspole * gravity / (total_mass * d0)
-    B_c = np.zeros((4, 1))
-    B_c[3, 0] = -1.0 / (total_mass * length * d0)
-    B_c[1, 0] = 1.0 / total_mass + masspole / (total_mass**2 * d0)
-    return np.eye(4) + tau * A_c, tau * B_c
 
 
 class ContinuousCartPoleEnv(LazyEnv):
@@ -192,7 +26,7 @@ class ContinuousCartPoleEnv(LazyEnv):
     The cart-pole domain of Forbes & Andre, "Practical reinforcement learning in
     continuous domains", §5 ("keep the pole vertical, with zero velocities"), built on
     Gymnasium's ``CartPole`` physics (Barto, Sutton & Anderson 1983; frictionless, hence the
-    correct equations per Florian 2007) with a continuous force (DOMAINS.md §2.2, §8.5).
+    correct equations per Florian 2007) with a continuous force (docs/domains.md §2.2, §8.5).
 
     ## Observation Space
 
@@ -215,7 +49,7 @@ class ContinuousCartPoleEnv(LazyEnv):
 
     ## Transition Dynamics
 
-    Gymnasium's equations (:func:`transition`), with ``M = m_c + m_p``:
+    Gymnasium's equations (:func:`~.dynamics.transition`), with ``M = m_c + m_p``:
     ``T = (F + m_p l θ̇² sin θ)/M``,
     ``θ̈ = (g sin θ − cos θ·T) / (l (4/3 − m_p cos²θ / M))``,
     ``ẍ = T − m_p l θ̈ cos θ / M``; explicit Euler ``x += τẋ, ẋ += τẍ, θ += τθ̇,
@@ -225,7 +59,7 @@ class ContinuousCartPoleEnv(LazyEnv):
 
     ``r = −(θ² + 0.1·θ̇² + 0.01·ẋ² + 0.01·x² + 0.001·(F/10)²) − 100·failure'``: the running
     cost on the state and force *before* the step plus an additive failure penalty
-    (§8.0, :func:`reward`).
+    (§8.0, :func:`~.dynamics.reward`).
 
     ## Starting State
 
@@ -256,7 +90,7 @@ class ContinuousCartPoleEnv(LazyEnv):
 
     ## Version History
 
-    * v0: initial version (DOMAINS.md §8.5).
+    * v0: initial version (docs/domains.md §8.5).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012
@@ -275,16 +109,16 @@ class ContinuousCartPoleEnv(LazyEnv):
 
     def __init__(
         self,
-        gravity: float = GRAVITY,
-        masscart: float = MASSCART,
-        masspole: float = MASSPOLE,
-        length: float = LENGTH,
-        force_max: float = FORCE_MAX,
-        tau: float = TAU,
-        x_threshold: float = X_THRESHOLD,
-        theta_threshold: float = THETA_THRESHOLD,
+        gravity: float = dyn.GRAVITY,
+        masscart: float = dyn.MASSCART,
+        masspole: float = dyn.MASSPOLE,
+        length: float = dyn.LENGTH,
+        force_max: float = dyn.FORCE_MAX,
+        tau: float = dyn.TAU,
+        x_threshold: float = dyn.X_THRESHOLD,
+        theta_threshold: float = dyn.THETA_THRESHOLD,
         failure_penalty: float = 100.0,
-        cost_weights: ArrayLike = COST_WEIGHTS,
+        cost_weights: ArrayLike = dyn.COST_WEIGHTS,
         start_noise: float = 0.05,
         render_mode: str | None = None,
     ) -> None:
@@ -336,7 +170,8 @@ class ContinuousCartPoleEnv(LazyEnv):
         return self.tau
 
     def physics(self) -> dict[str, float]:
-        """The keyword arguments of :func:`transition` and :func:`linearize` for this env."""
+        """The keyword arguments of :func:`~.dynamics.transition` and
+        :func:`~.dynamics.linearize` for this env."""
         return {
             "tau": self.tau,
             "gravity": self.gravity,
@@ -370,9 +205,9 @@ class ContinuousCartPoleEnv(LazyEnv):
         self._check_running()
         assert self.state is not None  # set by every reset, which _check_running requires
         force = self._clip_action(action)
-        next_state = transition(self.state, force, **self.physics())
+        next_state = dyn.transition(self.state, force, **self.physics())
         r = float(
-            reward(
+            dyn.reward(
                 self.state,
                 force,
                 next_state,
@@ -425,42 +260,3 @@ class ContinuousCartPoleEnv(LazyEnv):
             for dc in (-1, 0, 1):
                 frame[rows_i, np.clip(cols + dc, 0, width - 1)] = (150, 90, 40)
         return frame
-
-
-class CartPoleLQR(ReferenceAgent):
-    """LQR about the upright equilibrium: ``F = clip(−K·(x, ẋ, θ, θ̇), ±force_max)``.
-
-    The model is :func:`linearize` (the Jacobian of the Euler step at upright); the
-    weights match the reward's quadratic terms (DOMAINS.md §8.5):
-    ``Q = diag(0.01, 0.01, 1, 0.1)`` on ``(x, ẋ, θ, θ̇)`` and
-    ``R = 0.001 / force_max² = 10⁻⁵`` on F (read from the env's ``cost_weights``).
-
-    Parameters
-    ----------
-    env : gymnasium.Env
-        A :class:`ContinuousCartPoleEnv`, possibly wrapped.
-    seed : int or None
-        Unused by the (deterministic) policy; kept for the agent interface.
-    gamma : float
-        Discount in (0, 1] (default 1).
-
-    Attributes
-    ----------
-    K_ : (1, 4) array
-        The gain.
-    P_ : (4, 4) array
-        The Riccati solution.
-    """
-
-    def __init__(self, env: gym.Env, seed: int | None = None, gamma: float = 1.0) -> None:
-        super().__init__(env, seed)
-        base = unwrapped_env(env, ContinuousCartPoleEnv, "CartPoleLQR")
-        self.gamma = check_discount(gamma)
-        A, B = linearize(**base.physics())
-        w = base.cost_weights
-        Q = np.diag(w[:4])
-        R = np.array([[w[4] / base.force_max**2]])
-        self.K_, self.P_ = discrete_lqr(A, B, Q, R, self.gamma)
-
-    def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
-        return np.clip(-self.K_ @ obs, self.action_low, self.action_high)

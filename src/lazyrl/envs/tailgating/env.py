@@ -1,13 +1,9 @@
-"""Tailgating: follow a lead car as fast as possible without tailgating (DOMAINS.md §4.2,
-§8.7, §8.17).
+"""The tailgating environment: follow a lead car as fast as possible without tailgating
+(docs/domains.md §4.2, §8.7, §8.17).
 
-The paper's second driving task ("maintain a minimal safe following distance from
-another car … never tailgate, but still maximise speed", Forbes & Andre §5), rebuilt from
-standard models: an ego point mass behind a lead car whose desired speed changes at
-random and which brakes hard now and then. The module holds the pure dynamics
-(:func:`transition`, :func:`reward`, :func:`terminal`, :func:`safe_distance`,
-:func:`lead_acceleration`), the env (:class:`TailgatingEnv`) and two reference
-controllers (:class:`IDMController`, :class:`TimeGapController`).
+The paper's second driving task, rebuilt from standard models
+(:mod:`lazyrl.envs.tailgating.dynamics`): an ego point mass behind a lead car whose
+desired speed changes at random and which brakes hard now and then.
 """
 
 from __future__ import annotations
@@ -16,119 +12,16 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from numpy.typing import ArrayLike
 
 from lazyrl._validation import check_choice, check_positive, check_range, check_real, describe
-from lazyrl.agents.reference import ReferenceAgent
 from lazyrl.envs._base import LazyEnv
-from lazyrl.envs._control import unwrapped_env
-from lazyrl.types import FloatArray
-
-# -- pure dynamics --------------------------------------------------------------------
-
-
-def safe_distance(v: ArrayLike, s0: float = 2.0, h_safe: float = 2.0) -> FloatArray:
-    """``d_safe(v) = s₀ + h_safe·v`` [m]: IDM's jam distance plus the two-second rule."""
-    return s0 + h_safe * np.asarray(v, dtype=np.float64)
-
-
-def lead_acceleration(
-    v_lead: ArrayLike,
-    v_desired: ArrayLike,
-    braking: ArrayLike,
-    *,
-    accel: float = 0.73,
-    exponent: float = 4.0,
-    limits: tuple[float, float] = (-4.0, 1.5),
-    braking_decel: float = -6.0,
-) -> FloatArray:
-    """The lead car's acceleration (DOMAINS.md §4.2).
-
-    .. math:: a_L = \\mathrm{clip}(a_0 (1 - (v_L/v_L^*)^\\delta), a_{min}, a_{max}),
-              \\text{or } a_{brake} \\text{ during a braking event}
-
-    the IDM free-road term toward the desired speed v_L*. Shapes broadcast.
-    """
-    v_l = np.asarray(v_lead, dtype=np.float64)
-    free = accel * (1.0 - (v_l / np.asarray(v_desired, dtype=np.float64)) ** exponent)
-    return np.where(np.asarray(braking, dtype=bool), braking_decel, np.clip(free, *limits))
-
-
-def _advance(
-    v: FloatArray, a: FloatArray, dt: float, v_max: float
-) -> tuple[FloatArray, FloatArray]:
-    """Speed and distance after ``dt`` under constant ``a`` with the speed held in
-    [0, v_max]: the exact integral of the clipped speed ramp (no reversing, §8.7)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        to_bound = np.where(a > 0, (v_max - v) / a, np.where(a < 0, v / -a, np.inf))
-    t_free = np.clip(to_bound, 0.0, dt)
-    v_next = np.clip(v + a * dt, 0.0, v_max)
-    return v_next, v * t_free + 0.5 * a * t_free**2 + v_next * (dt - t_free)
-
-
-def transition(
-    state: ArrayLike,
-    action: ArrayLike,
-    lead_accel: ArrayLike,
-    *,
-    dt: float = 0.1,
-    v_max: float = 33.3,
-) -> FloatArray:
-    """One step of the two-car kinematics (DOMAINS.md §4.2, §8.7).
-
-    Both cars hold their acceleration over the step with speeds clipped to [0, v_max];
-    positions integrate the clipped speeds. Unclipped this is
-    ``v' = v + aΔt``, ``g' = g + Δv·Δt + ½(a_L − a)Δt²``, ``Δv' = Δv + (a_L − a)Δt``.
-
-    Parameters
-    ----------
-    state : array_like, shape (..., 3)
-        (g [m] net gap, v [m/s] ego speed, Δv = v_L − v [m/s]).
-    action : array_like, shape (..., 1)
-        Ego acceleration a [m/s²] (already clipped).
-    lead_accel : array_like, shape (...)
-        The lead car's acceleration a_L [m/s²] (hidden from the agent).
-
-    Returns
-    -------
-    next_state : ndarray, shape (..., 3)
-    """
-    x = np.asarray(state, dtype=np.float64)
-    a = np.asarray(action, dtype=np.float64)[..., 0]
-    g, v, dv = x[..., 0], x[..., 1], x[..., 2]
-    v_next, dx = _advance(v, a, dt, v_max)
-    vl_next, dxl = _advance(v + dv, np.asarray(lead_accel, dtype=np.float64), dt, v_max)
-    return np.stack([g + dxl - dx, v_next, vl_next - v_next], axis=-1)
-
-
-def reward(
-    state: ArrayLike,
-    collided: ArrayLike,
-    *,
-    v_max: float = 33.3,
-    s0: float = 2.0,
-    h_safe: float = 2.0,
-    tailgating_weight: float = 5.0,
-    collision_penalty: float = 100.0,
-) -> FloatArray:
-    """``v/v_max − 5·max(0, 1 − g/d_safe(v)) − 100·collision`` (DOMAINS.md §8.0, §8.7).
-
-    ``state`` (..., 3) is the state *before* the step; ``collided`` (...) the failure
-    flag of its outcome. The action does not enter the reward.
-    """
-    x = np.asarray(state, dtype=np.float64)
-    g, v = x[..., 0], x[..., 1]
-    intrusion = np.maximum(0.0, 1.0 - g / safe_distance(v, s0, h_safe))
-    penalty = collision_penalty * np.asarray(collided, dtype=np.float64)
-    return v / v_max - tailgating_weight * intrusion - penalty
-
-
-def terminal(state: ArrayLike) -> np.ndarray:
-    """Collision: the net gap ``g ≤ 0``."""
-    return np.asarray(state, dtype=np.float64)[..., 0] <= 0.0
-
-
-# -- the environment ------------------------------------------------------------------
+from lazyrl.envs.tailgating.dynamics import (
+    lead_acceleration,
+    reward,
+    safe_distance,
+    terminal,
+    transition,
+)
 
 
 def _bracket(value: Any, name: str) -> tuple[float, float]:
@@ -148,8 +41,8 @@ class TailgatingEnv(LazyEnv):
     The paper's car-following task ("maintain a minimal safe following distance from
     another car … never tailgate, but still maximise speed", Forbes & Andre §5), from
     the BATmobile project (Forbes, Huang, Kanazawa & Russell, *The BATmobile: Towards a
-    Bayesian Automated Taxi*, IJCAI-95; the paper cites it as 1997, DOMAINS.md §0.3).
-    BAT's simulator is not public; this is the substitute of DOMAINS.md §4.2/§8.7: one
+    Bayesian Automated Taxi*, IJCAI-95; the paper cites it as 1997, docs/domains.md §0.3).
+    BAT's simulator is not public; this is the substitute of docs/domains.md §4.2/§8.7: one
     straight lane, an ego point mass driven by its acceleration behind a lead car whose
     desired speed is resampled every U[5, 20] s from U[15, 30] m/s, reached with IDM's
     free-road term, and which brakes hard (−6 m/s² for U[1, 3] s) at random, 0.02
@@ -188,7 +81,7 @@ class TailgatingEnv(LazyEnv):
     ## Reward
 
     ``r = v/v_max − 5·max(0, 1 − g/d_safe(v)) − 100·collision`` on the state before the
-    step, with ``d_safe(v) = 2 + 2.0·v`` (:func:`reward`, DOMAINS.md §8.0).
+    step, with ``d_safe(v) = 2 + 2.0·v`` (:func:`reward`, docs/domains.md §8.0).
     ``info["tailgating"]`` flags that this step's state was inside d_safe (the steps the
     reward penalises), ``info["lead_braking"]`` a braking event during the step.
 
@@ -216,7 +109,7 @@ class TailgatingEnv(LazyEnv):
 
     ## Version History
 
-    * v0: initial version (DOMAINS.md §4.2, §8.7, §8.17).
+    * v0: initial version (docs/domains.md §4.2, §8.7, §8.17).
     """
 
     state_names = ("g", "v", "dv")
@@ -404,108 +297,3 @@ def _draw_road(gap: float, d_safe: float, car_length: float) -> np.ndarray:
     frame[10:22, col(gap) : col(gap + car_length) + 1] = (220, 40, 40)
     frame[4:28, col(d_safe)] = (240, 200, 0)
     return frame
-
-
-# -- reference controllers ---------------------------------------------------------------
-
-
-def idm_acceleration(
-    state: ArrayLike,
-    *,
-    T: float = 2.0,
-    v0: float = 33.3,
-    a_max: float = 1.5,
-    b: float = 2.0,
-    delta: float = 4.0,
-    s0: float = 2.0,
-) -> FloatArray:
-    """The Intelligent Driver Model (Treiber, Hennecke & Helbing 2000; DOMAINS.md §4.1).
-
-    .. math:: a = a_{max}[1 - (v/v_0)^\\delta - (s^*/g)^2],\\quad
-              s^* = s_0 + \\max(0, vT + v\\,\\Delta v_{IDM} / (2\\sqrt{a_{max} b}))
-
-    with IDM's own ``Δv_IDM = v − v_L = −dv``. ``state`` (..., 3) is (g, v, dv); the gap
-    is floored at 1 cm so a touching car brakes as hard as it can.
-    """
-    x = np.asarray(state, dtype=np.float64)
-    g, v, dv = x[..., 0], x[..., 1], x[..., 2]
-    s_star = s0 + np.maximum(0.0, v * T + v * (-dv) / (2.0 * np.sqrt(a_max * b)))
-    return a_max * (1.0 - (v / v0) ** delta - (s_star / np.maximum(g, 0.01)) ** 2)
-
-
-class IDMController(ReferenceAgent):
-    """IDM driving the ego car: the tailgating reference (DOMAINS.md §8.7, §8.17).
-
-    Parameters
-    ----------
-    env : TailgatingEnv (possibly wrapped)
-    seed : int or None
-        Seeds the env's first reset when the agent runs trials.
-    T : float
-        Desired time headway [s]; at least the env's ``h_safe`` (2 s) keeps it out of
-        the tailgating zone in steady following (§8.17).
-    a_max, b : float
-        IDM's maximum and comfortable accelerations [m/s²]. The deceleration actually
-        commanded is limited only by the env's box (−6), which is what avoids collisions
-        when the lead brakes hard.
-    delta : float
-        Free-road exponent.
-    v0, s0 : float or None
-        Desired speed and jam distance; default the env's ``v_max`` and ``s0``.
-    """
-
-    def __init__(
-        self,
-        env: gym.Env,
-        seed: int | None = None,
-        T: float = 2.0,
-        a_max: float = 1.5,
-        b: float = 2.0,
-        delta: float = 4.0,
-        v0: float | None = None,
-        s0: float | None = None,
-    ) -> None:
-        super().__init__(env, seed)
-        base = unwrapped_env(env, TailgatingEnv, "IDMController")
-        self.T = check_positive(T, "T")
-        self.a_max = check_positive(a_max, "a_max")
-        self.b = check_positive(b, "b")
-        self.delta = check_positive(delta, "delta")
-        self.v0 = check_positive(base.v_max if v0 is None else v0, "v0")
-        self.s0 = check_positive(base.s0 if s0 is None else s0, "s0", allow_zero=True)
-
-    def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
-        a = idm_acceleration(
-            obs, T=self.T, v0=self.v0, a_max=self.a_max, b=self.b, delta=self.delta, s0=self.s0
-        )
-        return np.clip(np.atleast_1d(a), self.action_low, self.action_high)
-
-
-class TimeGapController(ReferenceAgent):
-    """Constant-time-gap ACC law ``a = k₁·(g − d_safe(v)) + k₂·Δv``, clipped
-    (DOMAINS.md §4.2, §8.7), with the env's d_safe.
-
-    Parameters
-    ----------
-    env : TailgatingEnv (possibly wrapped)
-    seed : int or None
-        Seeds the env's first reset when the agent runs trials.
-    k1 : float
-        Gap gain [1/s²].
-    k2 : float
-        Relative-speed gain [1/s]; Δv = v_L − v.
-    """
-
-    def __init__(
-        self, env: gym.Env, seed: int | None = None, k1: float = 0.1, k2: float = 0.5
-    ) -> None:
-        super().__init__(env, seed)
-        base = unwrapped_env(env, TailgatingEnv, "TimeGapController")
-        self.k1 = check_positive(k1, "k1", allow_zero=True)
-        self.k2 = check_positive(k2, "k2", allow_zero=True)
-        self.s0, self.h_safe = base.s0, base.h_safe
-
-    def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
-        g, v, dv = obs
-        a = self.k1 * (g - float(safe_distance(v, self.s0, self.h_safe))) + self.k2 * dv
-        return np.clip(np.array([a]), self.action_low, self.action_high)

@@ -1,12 +1,9 @@
-"""Lane following on a curved highway (DOMAINS.md §3.2, §8.6, §8.17).
+"""The lane-following environment: keep a car centred on a curved highway (docs/domains.md
+§3.2, §8.6, §8.17).
 
-The paper's BAT simulator could not be found; this is the documented substitute: a
-kinematic bicycle at constant speed in road (Frenet) coordinates on a random road of
-straights, arcs and clothoids. The module holds the pure dynamics (:func:`transition`,
-:func:`reward`, :func:`terminal`), the env (:class:`LaneFollowingEnv`) and its reference
-controller (:class:`LaneFollowingLQR`, LQR on the linearised error model plus curvature
-feed-forward). The road generator :class:`Road` lives in :mod:`lazyrl.envs._road` and is
-importable from here as before.
+The paper's BAT simulator could not be found; this is the documented substitute: the
+kinematic bicycle of :mod:`lazyrl.envs.lane_following.dynamics` on a random road of
+straights, arcs and clothoids (:class:`~lazyrl.envs.lane_following.road.Road`).
 """
 
 from __future__ import annotations
@@ -15,130 +12,17 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from numpy.typing import ArrayLike
 
-from lazyrl._validation import check_bool, check_choice, check_discount, check_positive, check_range
-from lazyrl.agents.reference import ReferenceAgent
+from lazyrl._validation import check_bool, check_choice, check_positive, check_range
 from lazyrl.envs._base import LazyEnv
-from lazyrl.envs._control import discrete_lqr, unwrapped_env
-from lazyrl.envs._road import ARC_LENGTH, CLOTHOID_LENGTH, RADIUS, STRAIGHT_LENGTH, Road
-from lazyrl.types import FloatArray
-
-# -- pure dynamics --------------------------------------------------------------------
-
-
-def transition(
-    state: ArrayLike,
-    action: ArrayLike,
-    kappa: ArrayLike,
-    *,
-    dt: float = 0.1,
-    v: float = 25.0,
-    L: float = 2.7,
-    tau_delta: float | None = None,
-) -> tuple[FloatArray, FloatArray]:
-    """One explicit-Euler step of the Frenet kinematic bicycle, without noise (§3.2).
-
-    .. math::
-        \\dot s = v\\cos e_\\psi / (1 - \\kappa e_y),\\quad
-        \\dot e_y = v \\sin e_\\psi,\\quad
-        \\dot e_\\psi = (v/L)\\tan\\delta - \\kappa \\dot s,\\quad
-        \\dot\\delta = (u - \\delta)/\\tau_\\delta \\;(\\text{lag; else } \\delta = u)
-
-    Parameters
-    ----------
-    state : array_like, shape (..., 2) or (..., 3)
-        (e_y [m], e_ψ [rad]) and, with the steering lag, δ [rad] last.
-    action : array_like, shape (..., 1)
-        Steering command u [rad] (already clipped).
-    kappa : array_like, shape (...)
-        Road curvature at the car [1/m].
-    dt, v, L : float
-        Time step [s], speed [m/s], wheelbase [m].
-    tau_delta : float or None
-        Steering time constant [s]; required exactly when ``state`` holds δ.
-
-    Returns
-    -------
-    next_state : ndarray, shape like ``state``
-    ds : ndarray, shape (...)
-        Arc length advanced along the centre line [m].
-    """
-    x = np.asarray(state, dtype=np.float64)
-    u = np.asarray(action, dtype=np.float64)[..., 0]
-    k = np.asarray(kappa, dtype=np.float64)
-    if (x.shape[-1] == 3) != (tau_delta is not None):
-        raise ValueError("tau_delta must be given exactly when state holds the steering angle")
-    e_y, e_psi = x[..., 0], x[..., 1]
-    delta = u if tau_delta is None else x[..., 2]
-    s_dot = v * np.cos(e_psi) / (1.0 - k * e_y)
-    out = [e_y + dt * v * np.sin(e_psi), e_psi + dt * ((v / L) * np.tan(delta) - k * s_dot)]
-    if tau_delta is not None:
-        out.append(delta + dt * (u - delta) / tau_delta)
-    return np.stack(out, axis=-1), dt * s_dot
-
-
-def reward(
-    state: ArrayLike,
-    action: ArrayLike,
-    departed: ArrayLike,
-    *,
-    dt: float = 0.1,
-    u_max: float = 0.03,
-    control_weight: float = 0.1,
-    departure_penalty: float = 50.0,
-) -> FloatArray:
-    """``−(e_y² + w·(u/u_max)²)·Δt − penalty·departed`` (DOMAINS.md §8.0, §8.6).
-
-    ``state`` (..., ≥1) is the state *before* the step (e_y first), ``action`` (..., 1)
-    the clipped command and ``departed`` (...) the failure flag of the step's outcome.
-    """
-    e_y = np.asarray(state, dtype=np.float64)[..., 0]
-    u = np.asarray(action, dtype=np.float64)[..., 0]
-    cost = (e_y**2 + control_weight * (u / u_max) ** 2) * dt
-    return -cost - departure_penalty * np.asarray(departed, dtype=np.float64)
-
-
-def terminal(state: ArrayLike, lane_half_width: float = 1.83) -> np.ndarray:
-    """Lane departure: ``|e_y| > W/2`` (the reference point crosses a lane line)."""
-    return np.abs(np.asarray(state, dtype=np.float64)[..., 0]) > lane_half_width
-
-
-def lqr_gain(
-    *,
-    dt: float = 0.1,
-    v: float = 25.0,
-    L: float = 2.7,
-    u_max: float = 0.03,
-    control_weight: float = 0.1,
-    tau_delta: float | None = None,
-    gamma: float = 1.0,
-) -> FloatArray:
-    """Discrete LQR gain on the Euler-linearised error model (DOMAINS.md §3.2, §8.17).
-
-    About the feed-forward steering δ_ff = atan(Lκ) (and κ ≈ 0 for the gain):
-    ``e_y' = e_y + vΔt·e_ψ``, ``e_ψ' = e_ψ + (vΔt/L)·δ̃`` and, with the lag,
-    ``δ̃' = (1 − Δt/τ)δ̃ + (Δt/τ)ũ``; weights from the reward, Q = diag(Δt, 0[, 0]),
-    R = w·Δt/u_max²; discounted through :func:`~lazyrl.envs._control.discrete_lqr`.
-
-    Returns
-    -------
-    K : ndarray, shape (2,) or (3,)
-        ``u = δ_ff − K·x̃`` on (e_y, e_ψ[, δ − δ_ff]); K ≈ [0.068, 0.696] by default.
-    """
-    if tau_delta is None:
-        a = np.array([[1.0, v * dt], [0.0, 1.0]])
-        b = np.array([[0.0], [v * dt / L]])
-    else:
-        a = np.array([[1.0, v * dt, 0.0], [0.0, 1.0, v * dt / L], [0.0, 0.0, 1.0 - dt / tau_delta]])
-        b = np.array([[0.0], [0.0], [dt / tau_delta]])
-    q = np.zeros((a.shape[0], a.shape[0]))
-    q[0, 0] = dt
-    r = np.array([[control_weight * dt / u_max**2]])
-    return discrete_lqr(a, b, q, r, gamma)[0][0]
-
-
-# -- the environment ------------------------------------------------------------------
+from lazyrl.envs.lane_following.dynamics import reward, terminal, transition
+from lazyrl.envs.lane_following.road import (
+    ARC_LENGTH,
+    CLOTHOID_LENGTH,
+    RADIUS,
+    STRAIGHT_LENGTH,
+    Road,
+)
 
 
 class LaneFollowingEnv(LazyEnv):
@@ -149,8 +33,8 @@ class LaneFollowingEnv(LazyEnv):
     The paper's lane-following task ("keep a car centred in its lane on a curved
     highway", Forbes & Andre §5), whose simulator came from the BATmobile project
     (Forbes, Huang, Kanazawa & Russell, *The BATmobile: Towards a Bayesian Automated
-    Taxi*, IJCAI-95; the paper cites it as 1997, DOMAINS.md §0.3). BAT's simulator is
-    not public, so this is the substitute of DOMAINS.md §3.2/§8.6: a kinematic bicycle
+    Taxi*, IJCAI-95; the paper cites it as 1997, docs/domains.md §0.3). BAT's simulator is
+    not public, so this is the substitute of docs/domains.md §3.2/§8.6: a kinematic bicycle
     at a constant 25 m/s in road (Frenet) coordinates on a random road of straights,
     arcs and clothoids, steered by the front-wheel angle. Lateral quantities are
     positive to the left; the reference point is the rear axle (§8.17).
@@ -192,7 +76,7 @@ class LaneFollowingEnv(LazyEnv):
     ## Reward
 
     ``r = −(e_y² + 0.1·(u/u_max)²)·Δt − 50·departure`` on the state before the step
-    (:func:`reward`, DOMAINS.md §8.0).
+    (:func:`reward`, docs/domains.md §8.0).
 
     ## Starting State
 
@@ -220,7 +104,7 @@ class LaneFollowingEnv(LazyEnv):
 
     ## Version History
 
-    * v0: initial version (DOMAINS.md §3.2, §8.6, §8.17).
+    * v0: initial version (docs/domains.md §3.2, §8.6, §8.17).
     """
 
     state_names = ("e_y", "e_psi", "kappa", "kappa_ahead")
@@ -419,45 +303,3 @@ def _draw_lane(e_y: float, e_psi: float, kappa: float, half: float, k_max: float
     lo, hi = sorted((w // 2, w // 2 + bar))
     frame[1:4, lo : hi + 1] = (240, 200, 0)
     return frame
-
-
-# -- reference controller ---------------------------------------------------------------
-
-
-class LaneFollowingLQR(ReferenceAgent):
-    """LQR on the linearised error model plus curvature feed-forward (DOMAINS.md §8.6).
-
-    ``u = clip(atan(L·κ) − K·(e_y, e_ψ[, δ − atan(L·κ)]))`` with K from :func:`lqr_gain`
-    (the steering state enters K when the env's lag is on, §8.17).
-
-    Parameters
-    ----------
-    env : LaneFollowingEnv (possibly wrapped)
-    seed : int or None
-        Seeds the env's first reset when the agent runs trials.
-    gamma : float
-        Discount of the LQR objective; 1 (undiscounted) for the reference line (§8.4).
-    """
-
-    def __init__(self, env: gym.Env, seed: int | None = None, gamma: float = 1.0) -> None:
-        super().__init__(env, seed)
-        base = unwrapped_env(env, LaneFollowingEnv, "LaneFollowingLQR")
-        self.gamma = check_discount(gamma)
-        self.wheelbase = base.wheelbase
-        self.steering_lag = base.steering_lag
-        self.gain: FloatArray = lqr_gain(
-            dt=base.dt,
-            v=base.speed,
-            L=base.wheelbase,
-            u_max=base.u_max,
-            control_weight=base.control_weight,
-            tau_delta=base.tau_delta if base.steering_lag else None,
-            gamma=self.gamma,
-        )
-        """K on (e_y, e_ψ[, δ − δ_ff])."""
-
-    def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
-        delta_ff = np.arctan(self.wheelbase * obs[2])
-        x = obs[:2] if not self.steering_lag else np.array([obs[0], obs[1], obs[4] - delta_ff])
-        u = delta_ff - float(self.gain @ x)
-        return np.clip(np.array([u]), self.action_low, self.action_high)

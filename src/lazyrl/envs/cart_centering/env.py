@@ -1,15 +1,11 @@
-"""Cart-centering (the double integrator) and its LQR reference (DOMAINS.md §1, §5, §8.2).
+"""The cart-centering environments: Figure 1's small world and Figure 3's (docs/domains.md §1,
+§8.2).
 
 A unit-mass cart on a frictionless track is pushed by a bounded acceleration and must be
 brought to rest at the origin. The paper's Figure 1 uses the small world
 (:class:`CartCenteringSmallEnv`, CC-A) and Figure 3 the "second", coarser problem
-(:class:`CartCenteringEnv`, CC-B). The dynamics are the exact zero-order-hold
-discretisation, so the next position is linear in {x, v, a} and the next velocity in
-{v, a} — the paper's DPN features (§1.5).
-
-The pure functions :func:`transition`, :func:`reward`, :func:`terminal` and
-:func:`zoh_matrices` hold the true dynamics for tests and for the DPN structure;
-:class:`CartCenteringLQR` is Figure 1's "optimal policy" line.
+(:class:`CartCenteringEnv`, CC-B); the dynamics are in
+:mod:`lazyrl.envs.cart_centering.dynamics`.
 """
 
 from __future__ import annotations
@@ -18,135 +14,11 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import scipy.linalg
-from numpy.typing import ArrayLike, NDArray
 
-from lazyrl._validation import check_choice, check_discount, check_positive, check_real
-from lazyrl.agents.reference import ReferenceAgent
+from lazyrl._validation import check_choice, check_positive, check_real
 from lazyrl.envs._base import LazyEnv
-from lazyrl.envs._control import discrete_lqr, unwrapped_env  # discrete_lqr: also public here
+from lazyrl.envs.cart_centering.dynamics import in_world, reward, terminal, transition
 from lazyrl.types import FloatArray
-
-# -- the dynamics as pure functions -------------------------------------------------
-
-
-def zoh_matrices(dt: float) -> tuple[FloatArray, FloatArray]:
-    """Exact zero-order-hold discretisation of the double integrator (DOMAINS.md §1.2).
-
-    The continuous system ``ẋ = v, v̇ = a`` is discretised through the matrix exponential
-    of the augmented matrix ``[[A, B], [0, 0]]·Δt``.
-
-    Parameters
-    ----------
-    dt : float
-        Control interval Δt [s], positive.
-
-    Returns
-    -------
-    A_d : (2, 2) array
-        ``[[1, Δt], [0, 1]]``.
-    B_d : (2, 1) array
-        ``[[Δt²/2], [Δt]]``.
-    """
-    dt = check_positive(dt, "dt")
-    augmented = np.zeros((3, 3))
-    augmented[0, 1] = 1.0  # dx/dt = v
-    augmented[1, 2] = 1.0  # dv/dt = a
-    expm = scipy.linalg.expm(augmented * dt)
-    return expm[:2, :2].copy(), expm[:2, 2:].copy()
-
-
-def transition(state: ArrayLike, action: ArrayLike, dt: float) -> FloatArray:
-    """One zero-order-hold step ``x' = x + Δt·v + ½Δt²·a``, ``v' = v + Δt·a`` (§8.2).
-
-    Parameters
-    ----------
-    state : (..., 2) array_like
-        ``(x, v)`` per item.
-    action : (..., 1) array_like
-        The acceleration ``a`` held over the step (not clipped here).
-    dt : float
-        Control interval Δt [s].
-
-    Returns
-    -------
-    next_state : (..., 2) float64 array
-    """
-    s = np.asarray(state, dtype=np.float64)
-    a = np.asarray(action, dtype=np.float64)[..., 0]
-    x, v = s[..., 0], s[..., 1]
-    return np.stack((x + dt * v + 0.5 * dt * dt * a, v + dt * a), axis=-1)
-
-
-def in_world(state: ArrayLike, bounds: ArrayLike) -> NDArray[np.bool_]:
-    """``inWorld = 1[|x| ≤ x_max and |v| ≤ v_max]``, bounds inclusive (DOMAINS.md §1.2).
-
-    Parameters
-    ----------
-    state : (..., 2) array_like
-    bounds : (2,) array_like
-        ``(p_max, v_max)``.
-
-    Returns
-    -------
-    (...) bool array
-    """
-    s = np.asarray(state, dtype=np.float64)
-    return np.all(np.abs(s) <= np.asarray(bounds, dtype=np.float64), axis=-1)
-
-
-def terminal(next_state: ArrayLike, bounds: ArrayLike) -> NDArray[np.bool_]:
-    """True where the successor has left the world (the only failure, §8.2).
-
-    Parameters
-    ----------
-    next_state : (..., 2) array_like
-    bounds : (2,) array_like
-        ``(p_max, v_max)``.
-
-    Returns
-    -------
-    (...) bool array
-    """
-    return ~in_world(next_state, bounds)
-
-
-def reward(
-    state: ArrayLike,
-    action: ArrayLike,
-    next_state: ArrayLike,
-    bounds: ArrayLike,
-    dt: float,
-    penalty: float,
-) -> FloatArray:
-    """Running cost on the state before the step plus an additive exit penalty (§8.0, §8.2).
-
-    .. math:: r = -(x^2 + a^2)\\,\\Delta t - c\\,(1 - \\mathrm{inWorld}(s'))
-
-    The Δt factor makes the sum of rewards the cost integral of Santamaria's LQ problem.
-
-    Parameters
-    ----------
-    state : (..., 2) array_like
-    action : (..., 1) array_like
-    next_state : (..., 2) array_like
-    bounds : (2,) array_like
-        ``(p_max, v_max)``.
-    dt : float
-    penalty : float
-        The exit penalty ``c`` (50 by default in the envs).
-
-    Returns
-    -------
-    (...) float64 array
-    """
-    x = np.asarray(state, dtype=np.float64)[..., 0]
-    a = np.asarray(action, dtype=np.float64)[..., 0]
-    exited = terminal(next_state, bounds)
-    return -(x * x + a * a) * dt - penalty * exited.astype(np.float64)
-
-
-# -- the environments ---------------------------------------------------------------
 
 
 class CartCenteringEnv(LazyEnv):
@@ -158,7 +30,7 @@ class CartCenteringEnv(LazyEnv):
     "Practical reinforcement learning in continuous domains", §5 (Figure 3): a unit-mass
     cart on a frictionless track, pushed by a bounded acceleration, must be brought to rest
     at the origin without leaving the world. This variant has the larger world and the
-    coarser time scale (DOMAINS.md §1.4, §8.2); :class:`CartCenteringSmallEnv` is Figure 1's.
+    coarser time scale (docs/domains.md §1.4, §8.2); :class:`CartCenteringSmallEnv` is Figure 1's.
 
     ## Observation Space
 
@@ -187,7 +59,7 @@ class CartCenteringEnv(LazyEnv):
 
     ``r = −(x² + a²)·Δt − 50·(1 − inWorld')`` with ``inWorld' = 1[|x'| ≤ p_max and
     |v'| ≤ v_max]`` (bounds inclusive): the running cost on the state and action *before*
-    the step plus an additive exit penalty (DOMAINS.md §8.0, :func:`reward`).
+    the step plus an additive exit penalty (docs/domains.md §8.0, :func:`reward`).
 
     ## Starting State
 
@@ -219,7 +91,7 @@ class CartCenteringEnv(LazyEnv):
 
     ## Version History
 
-    * v0: initial version (DOMAINS.md §8.2).
+    * v0: initial version (docs/domains.md §8.2).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}  # noqa: RUF012
@@ -323,7 +195,7 @@ class CartCenteringSmallEnv(CartCenteringEnv):
 
     Forbes & Andre, "Practical reinforcement learning in continuous domains", §5, Figure 1
     (Q-learning with NN, KR and LWR against an LQR "optimal policy"); the double integrator
-    of Santamaria, Sutton & Ram (1998) with Santamaria's bounds (DOMAINS.md §1.3, §8.2). The
+    of Santamaria, Sutton & Ram (1998) with Santamaria's bounds (docs/domains.md §1.3, §8.2). The
     same physics as :class:`CartCenteringEnv`, with other constants.
 
     ## Observation Space
@@ -378,7 +250,7 @@ class CartCenteringSmallEnv(CartCenteringEnv):
 
     ## Version History
 
-    * v0: initial version (DOMAINS.md §8.2).
+    * v0: initial version (docs/domains.md §8.2).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}  # noqa: RUF012
@@ -394,51 +266,3 @@ class CartCenteringSmallEnv(CartCenteringEnv):
         render_mode: str | None = None,
     ) -> None:
         super().__init__(dt, p_max, v_max, a_max, exit_penalty, start_p_max, render_mode)
-
-
-# -- the reference controller -------------------------------------------------------
-
-
-class CartCenteringLQR(ReferenceAgent):
-    """The LQR "optimal policy" of Figure 1: ``a = clip(−K·(x, v), −a_max, a_max)``.
-
-    The gain solves the discrete Riccati equation of the exact ZOH model (DOMAINS.md §5)
-    with ``Q = diag(1, 0)`` and ``R = 1``. The env's reward is this quadratic cost times
-    Δt (§8.2); a common factor on Q and R leaves K unchanged, so only the cost-to-go
-    scales: the undiscounted return from ``(x₀, v₀)`` without clipping is
-    ``−Δt·sᵀ P s``, e.g. ``−1.5177·x₀²`` on CC-A.
-
-    Parameters
-    ----------
-    env : gymnasium.Env
-        A cart-centering env, possibly wrapped (its constants are read from
-        ``env.unwrapped``).
-    seed : int or None
-        Unused by the policy (deterministic); kept for the common agent interface.
-    gamma : float
-        Discount in (0, 1]; 1 (the default) is the reference line of §8.4.
-
-    Attributes
-    ----------
-    K_ : (1, 2) array
-        The gain on ``(x, v)``.
-    P_ : (2, 2) array
-        The Riccati solution (cost-to-go of ``Q = diag(1, 0)``, ``R = 1``).
-    """
-
-    def __init__(self, env: gym.Env, seed: int | None = None, gamma: float = 1.0) -> None:
-        super().__init__(env, seed)
-        base = unwrapped_env(env, CartCenteringEnv, "CartCenteringLQR", "cart-centering env")
-        self.gamma = check_discount(gamma)
-        self.dt = base.dt
-        A, B = zoh_matrices(base.dt)
-        self.K_, self.P_ = discrete_lqr(A, B, np.diag([1.0, 0.0]), np.eye(1), self.gamma)
-
-    def predicted_return(self, obs: ArrayLike) -> float:
-        """``−Δt·sᵀPs``: the infinite-horizon return of the unclipped policy from ``obs``
-        (exact for γ = 1 when the action never clips and the cart stays in the world)."""
-        s = self._check_obs(obs)
-        return float(-self.dt * s @ self.P_ @ s)
-
-    def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
-        return np.clip(-self.K_ @ obs, self.action_low, self.action_high)

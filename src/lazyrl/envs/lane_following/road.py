@@ -1,4 +1,4 @@
-"""The random highway of the lane-following domain (DOMAINS.md §3.2, §8.6).
+"""The random highway of the lane-following domain (docs/domains.md §3.2, §8.6).
 
 :class:`Road` gives the centre-line curvature κ(s) of a road of straights, arcs and
 clothoids; :class:`~lazyrl.envs.lane_following.LaneFollowingEnv` draws a new one per
@@ -21,7 +21,7 @@ CLOTHOID_LENGTH = 50.0  # length of each transition curve [m]
 
 
 class Road:
-    """Centre-line curvature κ(s) of a random highway (DOMAINS.md §3.2).
+    """Centre-line curvature κ(s) of a random highway (docs/domains.md §3.2).
 
     Alternating straights (length U[100, 300] m) and arcs (length U[150, 400] m,
     radius U[300, 1500] m, random sign), each arc entered and left through a clothoid

@@ -1,0 +1,28 @@
+"""Lane following on a curved highway, and its LQR reference (docs/domains.md §3.2, §8.6,
+§8.17).
+
+* :mod:`~lazyrl.envs.lane_following.dynamics` — the kinematic bicycle in road coordinates
+  as pure functions (:func:`transition`, :func:`reward`, :func:`terminal`);
+* :mod:`~lazyrl.envs.lane_following.road` — :class:`Road`, the random highway;
+* :mod:`~lazyrl.envs.lane_following.env` — :class:`LaneFollowingEnv`;
+* :mod:`~lazyrl.envs.lane_following.control` — :func:`lqr_gain`, :class:`LaneKeepingLaw`
+  and :func:`lqr_controller`, the reference law (the ``lqr`` agent wraps it).
+"""
+
+from __future__ import annotations
+
+from lazyrl.envs.lane_following.control import LaneKeepingLaw, lqr_controller, lqr_gain
+from lazyrl.envs.lane_following.dynamics import reward, terminal, transition
+from lazyrl.envs.lane_following.env import LaneFollowingEnv
+from lazyrl.envs.lane_following.road import Road
+
+__all__ = [
+    "LaneFollowingEnv",
+    "LaneKeepingLaw",
+    "Road",
+    "lqr_controller",
+    "lqr_gain",
+    "reward",
+    "terminal",
+    "transition",
+]

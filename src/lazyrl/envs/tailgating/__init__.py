@@ -1,0 +1,49 @@
+"""Tailgating: follow a lead car as fast as possible without tailgating, and its reference
+laws (docs/domains.md §4.2, §8.7, §8.17).
+
+* :mod:`~lazyrl.envs.tailgating.dynamics` — the two-car kinematics as pure functions
+  (:func:`transition`, :func:`reward`, :func:`terminal`, :func:`safe_distance`,
+  :func:`lead_acceleration`);
+* :mod:`~lazyrl.envs.tailgating.env` — :class:`TailgatingEnv`;
+* :mod:`~lazyrl.envs.tailgating.control` — the Intelligent Driver Model
+  (:func:`idm_acceleration`, :class:`IDMLaw`, :func:`idm_controller`) and the
+  constant-time-gap law (:class:`TimeGapLaw`, :func:`time_gap_controller`), which the
+  ``idm`` and ``time-gap`` agents wrap.
+"""
+
+from __future__ import annotations
+
+from lazyrl.envs._moved import moved_agents
+from lazyrl.envs.tailgating.control import (
+    IDMLaw,
+    TimeGapLaw,
+    idm_acceleration,
+    idm_controller,
+    time_gap_controller,
+)
+from lazyrl.envs.tailgating.dynamics import (
+    lead_acceleration,
+    reward,
+    safe_distance,
+    terminal,
+    transition,
+)
+from lazyrl.envs.tailgating.env import TailgatingEnv
+
+__getattr__ = moved_agents(
+    __name__, {"IDMController": "IDMAgent", "TimeGapController": "TimeGapAgent"}
+)
+
+__all__ = [
+    "IDMLaw",
+    "TailgatingEnv",
+    "TimeGapLaw",
+    "idm_acceleration",
+    "idm_controller",
+    "lead_acceleration",
+    "reward",
+    "safe_distance",
+    "terminal",
+    "time_gap_controller",
+    "transition",
+]
