@@ -323,3 +323,40 @@ def check_in_box(
             f"{np.asarray(high).tolist()}] at index {np.flatnonzero(bad).tolist()}"
         )
     return np.clip(arr, low, high)
+
+
+_C = TypeVar("_C")
+
+
+def check_config(cls: type[_C], value: Any, name: str, **overrides: Any) -> _C:
+    """Return a settings dataclass: ``value`` (an instance of ``cls``, a mapping of its
+    fields, or ``None`` for its defaults) with ``overrides`` applied.
+
+    The dataclass checks every field when it is made; this checks the names.
+
+    Raises
+    ------
+    TypeError
+        If ``value`` is neither ``None``, a ``cls`` nor a mapping.
+    ValueError
+        Naming the unknown field(s) and listing the known ones.
+    """
+    import dataclasses
+
+    known = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    if value is None:
+        given: dict[str, Any] = {}
+    elif isinstance(value, cls):
+        given = {k: getattr(value, k) for k in known}
+    elif isinstance(value, dict) or hasattr(value, "keys"):
+        given = dict(value)
+    else:
+        raise TypeError(f"{name} must be a {cls.__name__}, a mapping of its fields or None, "
+                        f"got {describe(value)}")
+    given.update(overrides)
+    unknown = sorted(set(given) - set(known))
+    if unknown:
+        raise ValueError(f"{name} has no setting(s) {unknown}; it takes: {', '.join(known)}")
+    if isinstance(value, cls) and not overrides:
+        return value
+    return cls(**given)

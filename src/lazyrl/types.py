@@ -26,23 +26,24 @@ TrialCallback = Callable[[TrialStats], "bool | None"]
 
 
 class Transition(NamedTuple):
-    """A batch of transitions, leading axis ``n``.
+    """One transition (``obs (obs_dim,)``, a float reward, a bool ``terminated``, as the
+    agents' loop passes it), or a batch of them with a leading axis ``n``.
 
     Attributes
     ----------
-    obs : (n, obs_dim) array
-    action : (n, act_dim) array
-    reward : (n,) array
-    next_obs : (n, obs_dim) array
-    terminated : (n,) bool array
+    obs : (obs_dim,) or (n, obs_dim) array
+    action : (act_dim,) or (n, act_dim) array
+    reward : float or (n,) array
+    next_obs : (obs_dim,) or (n, obs_dim) array
+    terminated : bool or (n,) bool array
         True when the step ended the episode in failure (not a time limit).
     """
 
     obs: FloatArray
     action: FloatArray
-    reward: FloatArray
+    reward: FloatArray | float
     next_obs: FloatArray
-    terminated: NDArray[np.bool_]
+    terminated: NDArray[np.bool_] | bool
 
 
 @runtime_checkable

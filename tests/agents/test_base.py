@@ -22,8 +22,8 @@ class _CountingAgent(BaseAgent):
     def _policy(self, obs, deterministic):
         return np.full(self.act_dim, self.level)
 
-    def _observe(self, obs, action, reward, next_obs, terminated, next_action):
-        self.calls.append(("observe", (terminated, next_action is None)))
+    def _observe(self, t, next_action):
+        self.calls.append(("observe", (t.terminated, next_action is None)))
 
     def _begin_trial(self, obs):
         self.calls.append(("begin", None))

@@ -14,8 +14,9 @@ import lazyrl  # noqa: F401  (registers the lazyrl envs)
 from lazyrl.agents import make_agent
 from lazyrl.agents.exploration import GaussianExploration, perturb_action, resolve_obs_bounds
 from lazyrl.agents.instance_sarsa import InstanceSarsa
-from lazyrl.envs.cart_centering import CartCenteringLQR
+from lazyrl.agents.reference import LQRAgent
 from lazyrl.memory import lwr_coefficients
+from lazyrl.types import Transition
 
 CC_A = "lazyrl/CartCenteringSmall-v0"
 
@@ -141,9 +142,14 @@ def test_terminal_target_does_not_bootstrap():
     s_next, a_next = np.array([0.52, 0.02]), np.array([0.5])
     q_next = agent.memory.predict(s_next, a_next)[0]
     assert q_next < -3.0  # the bootstrap term is large, so the two targets differ
-    assert agent.sarsa_target(-0.2, s_next, True, a_next) == -0.2
-    assert agent.sarsa_target(-0.2, s_next, False, None) == -0.2
-    assert agent.sarsa_target(-0.2, s_next, False, a_next) == pytest.approx(-0.2 + 0.99 * q_next)
+    s, a = np.array([0.5, 0.0]), np.array([0.5])
+
+    def target(terminated: bool, next_action: np.ndarray | None) -> float:
+        return agent.sarsa_target(Transition(s, a, -0.2, s_next, terminated), next_action)
+
+    assert target(True, a_next) == -0.2
+    assert target(False, None) == -0.2
+    assert target(False, a_next) == pytest.approx(-0.2 + 0.99 * q_next)
 
 
 # -- the agent loop -------------------------------------------------------------------
@@ -264,7 +270,7 @@ def _rollout(policy: Any, p0: float) -> float:
 @pytest.mark.parametrize(("name", "seeds"), [("kr-q", (0, 1, 2)), ("lwr-q", (0, 1))])
 def test_learns_cart_centering_from_plus_minus_one(name, seeds):
     r_zero = _rollout(lambda obs: np.zeros(1), 1.0)  # the cart stays at x = 1: 50 · 0.2 · 1²
-    r_lqr = _rollout(CartCenteringLQR(gym.make(CC_A)).predict, 1.0)  # ≈ −1.5177
+    r_lqr = _rollout(LQRAgent(gym.make(CC_A)).predict, 1.0)  # ≈ −1.5177
     assert r_lqr > r_zero + 5.0
     returns = []
     for seed in seeds:

@@ -92,7 +92,8 @@ def test_action_grad_matches_finite_differences_through_scaling():
     act = rng.uniform(-1.5, 1.5, size=(5, 1))
     eps = 1e-6
     numeric = (agent.q_values(obs, act + eps) - agent.q_values(obs, act - eps)) / (2 * eps)
-    np.testing.assert_allclose(agent.q_action_grad(obs, act)[:, 0], numeric, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(agent.network.q_action_grad(obs, act)[:, 0], numeric, rtol=1e-6,
+                               atol=1e-9)
 
 
 def test_sarsa_step_moves_q_toward_target_by_alpha_delta_grad_norm():
@@ -102,12 +103,12 @@ def test_sarsa_step_moves_q_toward_target_by_alpha_delta_grad_norm():
     s, a = np.array([0.4, -0.2]), np.array([0.3])
     s2, a2 = np.array([0.35, -0.1]), np.array([-0.5])
     reward = -0.7
-    x = agent._inputs(s, a)
+    x = agent.network._inputs(s, a)
     grad = mlp_param_grad(agent.params_, x)
     grad_sq = sum(float(np.sum(g[0] ** 2)) for g in grad)
     before = agent.q_values(s, a)[0]
     target = reward + 0.99 * agent.q_values(s2, a2)[0]
-    delta = agent.update(s, a, reward, s2, False, a2)
+    delta = agent.update(s, a, reward, s2, False, a2).td_error
     assert delta == pytest.approx(target - before, rel=1e-12)
     after = agent.q_values(s, a)[0]
     # first order in α: ΔQ = α δ |∇_w Q|²; the step moves Q toward the target, not past it
@@ -122,15 +123,16 @@ def test_terminal_transition_does_not_bootstrap():
     first = NeuralQ(env, seed=2)
     q_sa = first.q_values(s, a)[0]
     # whatever next action is passed, a terminal step's target is the reward alone
-    assert first.update(s, a, -50.0, s2, True, np.array([0.8])) == pytest.approx(-50.0 - q_sa)
+    assert first.update(s, a, -50.0, s2, True, np.array([0.8])).td_error == pytest.approx(
+        -50.0 - q_sa)
     second = NeuralQ(env, seed=2)
-    assert second.update(s, a, -50.0, s2, True, None) == pytest.approx(-50.0 - q_sa)
+    assert second.update(s, a, -50.0, s2, True, None).td_error == pytest.approx(-50.0 - q_sa)
     for p1, p2 in zip(first.params_, second.params_, strict=True):
         np.testing.assert_array_equal(p1, p2)
     third = NeuralQ(env, seed=2)
     q_next = third.q_values(s2, np.array([0.8]))[0]
     assert q_next != pytest.approx(0.0, abs=1e-6)  # so the comparison below can fail
-    bootstrapped = third.update(s, a, -50.0, s2, False, np.array([0.8]))
+    bootstrapped = third.update(s, a, -50.0, s2, False, np.array([0.8])).td_error
     assert bootstrapped == pytest.approx(-50.0 + 0.99 * q_next - q_sa)
 
 

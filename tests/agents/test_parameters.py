@@ -9,6 +9,7 @@ asking for its kind) without editing the table below.
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import math
 import re
@@ -21,7 +22,7 @@ import pytest
 import lazyrl  # noqa: F401  (registers the lazyrl envs)
 from lazyrl.agents import list_agents, make_agent
 from lazyrl.agents.registry import agent_spec
-from lazyrl.envs.cart_centering import CartCenteringLQR
+from lazyrl.agents.settings import COMPONENTS, flat
 
 CC_A = "lazyrl/CartCenteringSmall-v0"
 TAILGATING = "lazyrl/Tailgating-v0"
@@ -49,7 +50,7 @@ BAD_CHOICE = ["no-such-choice", 3]
 
 
 def _factory(name: str) -> Any:
-    return CartCenteringLQR if name == "lqr" else agent_spec(name).load()
+    return agent_spec(name).load()
 
 
 def _kind(annotation: str) -> str:
@@ -57,20 +58,38 @@ def _kind(annotation: str) -> str:
     return {"int": "int", "float": "float", "bool": "bool", "str": "choice"}.get(base, "other")
 
 
+def _signature_rows(factory: Any) -> list[tuple[str, str, Any]]:
+    """``(parameter, annotation, default)`` of a plain factory, or of a learning agent's
+    settings: its own keywords and every flat name of its components' dataclasses."""
+    rows = []
+    for p in inspect.signature(factory).parameters.values():
+        if p.name in ("env", "seed") or p.kind is p.VAR_KEYWORD:
+            continue
+        if p.name in getattr(factory, "COMPONENTS", ()):
+            continue  # a whole component (a dataclass or mapping): its fields follow
+        rows.append((p.name, str(p.annotation), p.default))
+    for component in getattr(factory, "COMPONENTS", ()):
+        for f in dataclasses.fields(COMPONENTS[component]):
+            rows.append((flat(f.name, component), str(f.type), f.default))
+    return rows
+
+
 def _parameters() -> list[tuple[str, str, str, Any, bool]]:
-    """``(agent, parameter, kind, default, optional)`` for every agent's every parameter."""
+    """``(agent, parameter, kind, default, optional)`` for every agent's every parameter
+    (the presets, which only apply settings of these agents, are left out)."""
     rows = []
     for agent in list_agents():
-        if agent.startswith("test-"):  # registered by other tests
-            continue
-        for p in inspect.signature(_factory(agent)).parameters.values():
-            if p.name in ("env", "seed") or p.kind is p.VAR_KEYWORD:
+        spec = agent_spec(agent)
+        if agent.startswith("test-") or set(spec.defaults) - set(spec.fixed):
+            continue  # registered by other tests, or a preset of another agent
+        for name, annotation, default in _signature_rows(_factory(agent)):
+            if name in spec.fixed:
                 continue
-            kind = _kind(str(p.annotation))
-            assert kind != "other" or p.name in OTHER_KINDS, (
-                f"{agent}: parameter {p.name} has annotation {p.annotation!r}; give it a kind")
+            kind = _kind(annotation)
+            assert kind != "other" or name in OTHER_KINDS, (
+                f"{agent}: parameter {name} has annotation {annotation!r}; give it a kind")
             if kind != "other":
-                rows.append((agent, p.name, kind, p.default, "None" in str(p.annotation)))
+                rows.append((agent, name, kind, default, "None" in annotation))
     return rows
 
 

@@ -82,7 +82,7 @@ class Steady(BaseAgent):
             a = a + 0.1 * self.rng.standard_normal(self.act_dim)
         return np.clip(a, self.action_low, self.action_high)
 
-    def _observe(self, obs, action, reward, next_obs, terminated, next_action):
+    def _observe(self, t, next_action):
         self.steps += 1
         if self.fail_at_trial is not None and len(self.history_) + 1 >= self.fail_at_trial:
             raise RuntimeError(f"planned failure in trial {len(self.history_) + 1}")

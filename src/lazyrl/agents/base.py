@@ -5,9 +5,9 @@ Subclasses implement three hooks and inherit :meth:`BaseAgent.learn`:
 * ``_policy(obs, deterministic)`` — the action for one validated observation;
 * ``_act(obs)`` — the behaviour (exploration) action while learning (default: the
   stochastic ``_policy``);
-* ``_observe(obs, action, reward, next_obs, terminated, next_action)`` — learn from
-  one real transition; ``next_action`` is the action about to be taken at
-  ``next_obs`` (SARSA, §2), ``None`` when the step was terminal.
+* ``_observe(transition, next_action)`` — learn from one real
+  :class:`~lazyrl.types.Transition`; ``next_action`` is the action about to be taken at
+  its ``next_obs`` (SARSA, paper §2), ``None`` when the step was terminal.
 
 and optionally ``_begin_trial(obs)``, ``_end_trial()`` and ``_trial_stats()``.
 """
@@ -31,7 +31,7 @@ from lazyrl._validation import (
     check_seed,
     describe,
 )
-from lazyrl.types import FloatArray, TrialCallback, TrialStats
+from lazyrl.types import FloatArray, Transition, TrialCallback, TrialStats
 
 
 def _box(space: Any, what: str) -> gym.spaces.Box:
@@ -192,16 +192,10 @@ class BaseAgent(abc.ABC):
     def _act(self, obs: FloatArray) -> FloatArray:
         return self._policy(obs, deterministic=False)
 
-    def _observe(
-        self,
-        obs: FloatArray,
-        action: FloatArray,
-        reward: float,
-        next_obs: FloatArray,
-        terminated: bool,
-        next_action: FloatArray | None,
-    ) -> None:
-        """Learn from one real transition; the default learns nothing."""
+    def _observe(self, t: Transition, next_action: FloatArray | None) -> None:
+        """Learn from one real (checked) transition; ``next_action`` is the action about to
+        be taken at ``t.next_obs`` (``None`` when the step terminated). The default learns
+        nothing."""
 
     def _begin_trial(self, obs: FloatArray) -> None:
         """Called after each ``reset``."""
@@ -259,7 +253,7 @@ class BaseAgent(abc.ABC):
             for name in events:
                 counts[name] += int(bool(info.get(name, False)))
             next_action = None if terminated else self._act(next_obs)
-            self._observe(obs, action, reward, next_obs, terminated, next_action)
+            self._observe(Transition(obs, action, reward, next_obs, terminated), next_action)
             if terminated or truncated:
                 break
             assert next_action is not None  # not terminated, so an action was chosen

@@ -16,20 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from lazyrl._validation import as_finite_vector, check_real
+from lazyrl._validation import as_finite_vector, check_config
+from lazyrl.agents.settings import ExplorationConfig
 from lazyrl.types import FloatArray
 
-DEFAULT_SCALE = 0.1
-"""Initial noise standard deviation as a fraction of each action range (DOMAINS.md §8.9)."""
-DEFAULT_DECAY = 0.99
-"""Per-trial multiplier of the noise width: after 100 trials (the Figure 1 schedule) the
-noise is 37 % of its initial width (0.99¹⁰⁰ ≈ 0.37). Measured on CC-A with the Figure 1
-schedule and ``kr-q`` (10 seeds): decay 0.97 left 24 of 100 trials failing and a mean greedy
-return from (±1, 0) of −8.3 (3 of 10 greedy policies left the world from one side), 0.99 gave
-20 and −3.1, 0.995 19 and −2.9, no decay 22 and −5.3. Faster decay stops the noise from
-revisiting actions whose stored values went stale while the policy was still failing."""
-DEFAULT_MIN_SCALE = 0.0
-"""Floor of the noise width, as a fraction of each action range."""
 OBS_CLIP_WIDTHS = 1000.0
 """How far beyond its scale bounds an observation may lie, in widths of the bounds, before
 the learning agents clip it (:func:`observation_box`)."""
@@ -163,12 +153,11 @@ class GaussianExploration:
     ----------
     low, high : array_like, shape (act_dim,)
         The finite action box.
-    scale : float, default 0.1
-        Initial standard deviation as a fraction of each action range ``high − low``.
-    decay : float, default 0.99
-        Multiplier applied to the width after each trial, in ``(0, 1]`` (1 = no decay).
-    min_scale : float, default 0.0
-        Floor of the width, as a fraction of each range (at most ``scale``).
+    config : ExplorationConfig, mapping or None
+        ``scale``, ``decay`` and ``min_scale``
+        (:class:`~lazyrl.agents.settings.ExplorationConfig`, where each is documented).
+    **settings
+        Its fields, overriding ``config``'s.
 
     Attributes
     ----------
@@ -186,15 +175,8 @@ class GaussianExploration:
     [0.1]
     """
 
-    def __init__(
-        self,
-        low: Any,
-        high: Any,
-        *,
-        scale: float = DEFAULT_SCALE,
-        decay: float = DEFAULT_DECAY,
-        min_scale: float = DEFAULT_MIN_SCALE,
-    ) -> None:
+    def __init__(self, low: Any, high: Any, config: ExplorationConfig | None = None,
+                 **settings: Any) -> None:
         low_arr = np.asarray(low, dtype=np.float64).reshape(-1)
         self.low = as_finite_vector(low_arr, low_arr.size, "action low")
         self.high = as_finite_vector(high, self.low.size, "action high")
@@ -203,9 +185,9 @@ class GaussianExploration:
                 f"the action box needs high > low, got low={self.low.tolist()}, "
                 f"high={self.high.tolist()}"
             )
-        self.scale = check_real(scale, "exploration_scale", low=0.0)
-        self.decay = check_real(decay, "exploration_decay", low=0.0, high=1.0, low_open=True)
-        self.min_scale = check_real(min_scale, "exploration_min_scale", low=0.0, high=self.scale)
+        self.config = check_config(ExplorationConfig, config, "exploration", **settings)
+        self.scale, self.decay = self.config.scale, self.config.decay
+        self.min_scale = self.config.min_scale
         self.trials_ = 0
 
     @property

@@ -10,10 +10,10 @@
         (6) choose a state/action pair ψ
         (7) perform value-propagation for ψ, update Δθ_V
 
-:class:`ModelBasedAgent` is :class:`~lazyrl.agents.instance_sarsa.InstanceSarsa` (the same
-memory, SARSA update of the real step and exploration as ``kr-q``) plus a
-:class:`~lazyrl.model.DPN` model and a planner (:mod:`lazyrl.planning.planners`). Its
-``_observe`` is the loop body above. The three registered agents differ only in the planner.
+:class:`ModelBasedAgent` is a :class:`~lazyrl.agents.sarsa.SarsaAgent` over an instance
+memory (the same memory, SARSA update of the real step and exploration as ``kr-q``) that also
+holds a :class:`~lazyrl.model.DPN` model and a planner (:mod:`lazyrl.planning.planners`). Its
+``_observe`` is the loop body above. ``ps``, ``dyna`` and ``lookahead`` differ in the planner.
 
 One departure from the pseudo-code's order: the agent loop of
 :class:`~lazyrl.agents.base.BaseAgent` chooses the next action a′ before ``_observe`` (the
@@ -22,255 +22,130 @@ SARSA target needs it), so the planning of a step first shows in the action afte
 
 from __future__ import annotations
 
-import inspect
 import time
-from collections.abc import Callable
-from typing import Any
+from typing import Any, ClassVar, cast
 
 import gymnasium as gym
 import numpy as np
 
-from lazyrl._validation import (
-    check_bool,
-    check_choice,
-    check_int,
-    check_positive,
-    check_real,
-    describe,
+from lazyrl.agents.instance_sarsa import LEARNER_MEMORY, InstanceLearner, instance_memory
+from lazyrl.agents.sarsa import SarsaAgent
+from lazyrl.agents.settings import (
+    ExplorationConfig,
+    MemoryConfig,
+    ModelConfig,
+    PlannerConfig,
+    resolve,
 )
-from lazyrl.action_search import DEFAULT_GRAD_STEPS
-from lazyrl.agents.exploration import DEFAULT_DECAY, DEFAULT_MIN_SCALE, DEFAULT_SCALE
-from lazyrl.agents.instance_sarsa import LWR_RIDGE, InstanceSarsa
 from lazyrl.envs import structure_for
-from lazyrl.memory.learning import check_batch_update
-from lazyrl.model import DPN, Structure
-from lazyrl.planning.backup import NEXT_ACTIONS
+from lazyrl.memory import UpdateResult
+from lazyrl.model import DPN
 from lazyrl.planning.base import Budget, RealStep
 from lazyrl.planning.candidates import RandomCandidates
-from lazyrl.planning.planners import PLANNERS, make_planner
-from lazyrl.planning.predecessors import PREDECESSOR_METHODS, Predecessors
-from lazyrl.planning.priority import MODEL_TERMS
-from lazyrl.types import FloatArray
+from lazyrl.planning.planners import make_planner
+from lazyrl.planning.predecessors import Predecessors
+from lazyrl.types import FloatArray, Transition
+
+__all__ = ["ModelBasedAgent"]
 
 
-class ModelBasedAgent(InstanceSarsa):
+class ModelBasedAgent(SarsaAgent):
     """Instance-based SARSA with a learned DPN model and planning (paper §3–§4).
 
     Parameters
     ----------
-    env, seed
-        As :class:`~lazyrl.agents.instance_sarsa.InstanceSarsa`.
-    planner : {"prioritized", "random", "lookahead"}
-        Prioritized sweeping, Dyna-random or N-step lookahead (§4).
-    backups_per_step : int or None
-        Simulated backups after each real step (DOMAINS.md §8.13; 0 gives ``kr-q`` plus a
-        model).
-    ms_per_step : float or None
-        Wall-clock planning budget per real step, checked between rounds (anytime); with
-        ``backups_per_step`` too, planning stops at whichever ends first.
-    max_backups_per_step : int or None
-        A budget that grows while the values change fast (:class:`~lazyrl.planning.planners.
-        Budget`): past ``backups_per_step``, planning goes on while the last round changed a
-        stored value by at least ``plan_tolerance``, up to this many backups per real step.
-        None (default): a fixed budget.
-    plan_tolerance : float
-        The ``|ΔQ|`` below which a growing budget stops at ``backups_per_step`` (0.05).
-    structure : Structure, optional
-        The DPN structure; default :func:`lazyrl.envs.structure_for` (the expert structure
-        of a lazyrl env, the generic one otherwise).
-    smoother, gamma, kernel, tau, k, radius, alpha, epsilon, min_distance, q0, ridge, \
-max_instances, n_grid, grad_steps, prior_weight, n_extra, obs_bounds, exploration_scale, \
-exploration_decay, exploration_min_scale
-        As :class:`~lazyrl.agents.instance_sarsa.InstanceSarsa`.
-    batch_backups : int
-        Backups per planning round: the top B of the queue at once (prioritized), B random
-        candidates (random) or B trajectories side by side (lookahead).
-    lookahead_depth : int
-        Steps per lookahead trajectory (N).
-    n_random : int
-        Random candidates per priority update (DOMAINS.md §8.12: 20).
-    n_mcmc : int
-        Predecessor candidates per priority update (20), spread over the changed states.
-    mcmc_chains : int
-        Chains per target of the ``"mcmc"`` predecessor sampler (4).
-    predecessors : {"linear", "mcmc"}
-        :class:`~lazyrl.planning.candidates.Predecessors`: draws from the linearised model's
-        posterior (default) or the paper's random-walk Metropolis.
-    mh_steps : int
-        Metropolis refinement steps after the linearised draws (0: none).
-    queue_capacity, queue_threshold : int, float
-        Of the priority queue (DOMAINS.md §8.12: 1000, 10⁻⁶).
-    uniform_fraction : float
-        Share of random candidates drawn uniform over ``scale_bounds`` (0.5).
-    next_action : {"cheap", "best-of", "greedy"}
-        â′ at the model's outcome in simulated backups and priorities: the paper's
-        neighbour-weighted â (§4, default), the best by Q̂ of â and a 5-point action grid
-        (:func:`lazyrl.planning.backup.best_of_actions`: one batched prediction; it keeps
-        heavy planning from drifting toward â's policy), or the full greedy search.
-    model_term : {"pathwise", "score"}
-        Form of the priorities' model term (DOMAINS.md §8.11).
-    plan_after : int
-        Real transitions the model learns from before planning starts (an unfitted model
-        predicts its prior).
-    model_ridge : float
-        Ridge of the DPN's Gaussian nodes (DOMAINS.md §8.10).
-    verify : int
-        Prioritized: queue cells popped per backup, the backups going to the largest actual
-        TD errors (1: trust the priorities; :mod:`lazyrl.planning.sweeping`).
-    random_share : float
-        Prioritized: expected share of backups taken from random candidates.
-    own_change : bool
-        Prioritized: count the change of a candidate's own prediction in its priority.
-    pipeline : bool
-        Prioritized: score the candidates of a change in the next round's calls (cheaper)
-        instead of before it.
-    fallback : bool
-        Prioritized: back up random candidates when the queue is empty (default), or end
-        the step's planning there.
-    plan_alpha : float, optional
-        TD step size of the simulated backups (default: ``alpha``, the real step's).
-    plan_inserts_per_step : int, optional
-        Most new instances the simulated backups of one real step may store (default: no
-        limit; each still needs no neighbour within ``min_distance · τ``). Beyond the paper:
-        in four or more dimensions nearly every simulated backup is that far from the
-        memory, and without a limit the memory grows by about one instance per backup.
-        The limit has a price, measured on LaneFollowing-v0 (10 backups per step, 20
-        trials, seeds 0 and 1): at 1 per step the memory after 20 trials fell from
-        66–74k instances to 0.8–12.6k, but lane departures rose from 10 and 9 to 10 and 20
-        (ps) and from 7 and 9 to 19 and 15 (dyna): the simulated inserts are how the model's
-        values reach states the car has not visited.
-    batch_update : {"sum", "mean", "averager"}
-        How a round's simulated backups change the instances they share
-        (:class:`~lazyrl.memory.InstanceQ`'s ``batch_update``): ``"sum"`` (the paper's rule
-        on all rows at once, the default), ``"mean"`` (a shared instance moves as for one
-        row), ``"averager"`` (each instance moves toward the targets: no value can leave
-        their range; it stabilises heavy planning but ruins lookahead, see there).
+    env : gymnasium.Env
+        Any env with one-dimensional Box observation and finite Box action spaces.
+    seed : int or None
+        Seeds the exploration noise, the memory's and the planner's random streams and the
+        first ``reset``.
+    planning : PlannerConfig, mapping or None
+        The planner and its budget (:class:`~lazyrl.agents.settings.PlannerConfig`).
+    memory : MemoryConfig, mapping or None
+        The instance memory (:class:`~lazyrl.memory.config.MemoryConfig`); ``None`` for
+        :data:`~lazyrl.agents.instance_sarsa.LEARNER_MEMORY`.
+    model : ModelConfig, mapping or None
+        The DPN's structure and ridge (:class:`~lazyrl.agents.settings.ModelConfig`).
+    exploration : ExplorationConfig, mapping or None
+        The exploration noise (:class:`~lazyrl.agents.settings.ExplorationConfig`).
+    gamma : float
+        Discount factor (0.99).
+    obs_bounds : None or (low, high)
+        The box ψ's state part is scaled by; default the env's ``scale_bounds``.
+    **settings
+        Flat names of the settings (``backups_per_step=100``, ``tau=0.2``;
+        :mod:`lazyrl.agents.settings`).
 
     Attributes
     ----------
+    memory : InstanceQ
     model : DPN
     planner : Planner
+    planning : PlannerConfig
     n_backups_ : int
         Simulated backups over the agent's life.
     """
 
-    def __init__(
-        self,
-        env: gym.Env,
-        seed: int | None = None,
-        *,
-        planner: str = "prioritized",
-        backups_per_step: int | None = 10,
-        ms_per_step: float | None = None,
-        max_backups_per_step: int | None = None,
-        plan_tolerance: float = 0.05,
-        structure: Structure | None = None,
-        smoother: str = "kr",
-        gamma: float = 0.99,
-        kernel: str = "gaussian",
-        tau: float = 0.1,
-        k: int = 20,
-        radius: float = 3.0,
-        alpha: float = 0.8,
-        epsilon: float = 0.02,
-        min_distance: float = 0.5,
-        q0: float = 0.0,
-        ridge: float = LWR_RIDGE,
-        max_instances: int | None = None,
-        n_grid: int = 21,
-        grad_steps: int = DEFAULT_GRAD_STEPS,
-        prior_weight: float = 0.0,
-        n_extra: int = 5,
-        obs_bounds: Any = None,
-        exploration_scale: float = DEFAULT_SCALE,
-        exploration_decay: float = DEFAULT_DECAY,
-        exploration_min_scale: float = DEFAULT_MIN_SCALE,
-        batch_backups: int = 1,
-        lookahead_depth: int = 10,
-        n_random: int = 20,
-        n_mcmc: int = 20,
-        mcmc_chains: int = 4,
-        predecessors: str = "linear",
-        mh_steps: int = 0,
-        queue_capacity: int = 1000,
-        queue_threshold: float = 1e-6,
-        uniform_fraction: float = 0.5,
-        next_action: str = "cheap",
-        model_term: str = "pathwise",
-        plan_after: int = 10,
-        model_ridge: float = 1e-6,
-        verify: int = 2,
-        random_share: float = 0.0,
-        own_change: bool = False,
-        pipeline: bool = True,
-        fallback: bool = True,
-        plan_alpha: float | None = None,
-        plan_inserts_per_step: int | None = None,
-        batch_update: str = "sum",
-    ) -> None:
-        # every setting is checked whichever planner uses it, so a mistyped setting of
-        # another planner (n_random=2.7 for dyna) is refused rather than ignored
-        ints = {name: check_int(value, name, low=low) for name, value, low in (
-            ("batch_backups", batch_backups, 1), ("lookahead_depth", lookahead_depth, 1),
-            ("n_random", n_random, 0), ("n_mcmc", n_mcmc, 0), ("mcmc_chains", mcmc_chains, 1),
-            ("mh_steps", mh_steps, 0), ("queue_capacity", queue_capacity, 1),
-            ("plan_after", plan_after, 0), ("verify", verify, 1))}
-        flags = {name: check_bool(value, name) for name, value in (
-            ("own_change", own_change), ("pipeline", pipeline), ("fallback", fallback))}
-        check_choice(planner, "planner", PLANNERS)
-        check_choice(next_action, "next_action", NEXT_ACTIONS)
-        check_choice(model_term, "model_term", MODEL_TERMS)
-        check_choice(predecessors, "predecessors", PREDECESSOR_METHODS)
-        queue_threshold = check_positive(queue_threshold, "queue_threshold", allow_zero=True)
-        random_share = check_real(random_share, "random_share", low=0.0, high=1.0)
-        uniform_fraction = check_real(uniform_fraction, "uniform_fraction", low=0.0, high=1.0)
-        model_ridge = check_positive(model_ridge, "model_ridge")
-        plan_alpha = check_real(plan_alpha, "plan_alpha", low=0.0, high=1.0, low_open=True,
-                                allow_none=True)
-        plan_inserts_per_step = check_int(plan_inserts_per_step, "plan_inserts_per_step",
-                                          low=0, allow_none=True)
-        ms = check_positive(ms_per_step, "ms_per_step", allow_zero=True, allow_none=True)
-        budget = Budget(
-            check_int(backups_per_step, "backups_per_step", low=0, allow_none=True),
-            None if ms is None else ms / 1000.0,
-            check_int(max_backups_per_step, "max_backups_per_step", low=0, allow_none=True),
-            check_positive(plan_tolerance, "plan_tolerance", allow_zero=True))
-        if structure is not None and not isinstance(structure, Structure):
-            raise TypeError(f"structure must be None or a lazyrl.model.Structure, got "
-                            f"{describe(structure)}")
-        super().__init__(
-            env, seed, smoother=smoother, gamma=gamma, kernel=kernel, tau=tau, k=k,
-            radius=radius, alpha=alpha, epsilon=epsilon, min_distance=min_distance, q0=q0,
-            ridge=ridge, max_instances=max_instances, n_grid=n_grid, grad_steps=grad_steps,
-            prior_weight=prior_weight, n_extra=n_extra, obs_bounds=obs_bounds,
-            exploration_scale=exploration_scale, exploration_decay=exploration_decay,
-            exploration_min_scale=exploration_min_scale,
-        )
-        self.memory.batch_update = check_batch_update(batch_update, self.memory.smoother)
-        self.budget = budget
-        self.planner_name = planner
-        self.plan_after = ints["plan_after"]
+    COMPONENTS: ClassVar[tuple[str, ...]] = ("memory", "exploration", "model", "planning")
+    """The settings components it takes (:mod:`lazyrl.agents.settings`)."""
+    TOP: ClassVar[tuple[str, ...]] = ("gamma", "obs_bounds")
+    """Its own keywords."""
+
+    def __init__(self, env: gym.Env, seed: int | None = None, *,
+                 planning: PlannerConfig | dict[str, Any] | None = None,
+                 memory: MemoryConfig | dict[str, Any] | None = None,
+                 model: ModelConfig | dict[str, Any] | None = None,
+                 exploration: ExplorationConfig | dict[str, Any] | None = None,
+                 gamma: float = 0.99, obs_bounds: Any = None, **settings: Any) -> None:
+        configs = resolve({"memory": memory, "exploration": exploration, "model": model,
+                           "planning": planning}, settings, {"memory": LEARNER_MEMORY})
+        super().__init__(env, seed, exploration=configs["exploration"], gamma=gamma,
+                         obs_bounds=obs_bounds)
+        self.memory = instance_memory(self, configs["memory"])
+        self.learner = InstanceLearner(self.memory)
+        self.planning: PlannerConfig = configs["planning"]
+        structure = configs["model"].structure
         self.model = DPN(structure if structure is not None else structure_for(env),
-                         ridge=model_ridge)
+                         ridge=configs["model"].ridge)
+        p = self.planning
+        self.budget = Budget(p.backups_per_step,
+                             None if p.ms_per_step is None else p.ms_per_step / 1000.0,
+                             p.max_backups_per_step, p.plan_tolerance)
         self.candidates = RandomCandidates(self.obs_low, self.obs_high, self.action_low,
-                                           self.action_high, uniform_fraction)
+                                           self.action_high, p.uniform_fraction)
         plan_rng = np.random.default_rng(self._spare_stream.spawn(1)[0])
-        common: dict[str, Any] = {
-            "gamma": self.gamma, "rng": plan_rng, "batch": ints["batch_backups"],
-            "next_action": next_action, "alpha": plan_alpha,
-            "inserts_per_step": plan_inserts_per_step}
-        if planner == "lookahead":
-            common.update(depth=ints["lookahead_depth"], state_box=self._obs_box)
-        elif planner == "prioritized":
-            common.update(
-                n_random=ints["n_random"], n_predecessors=ints["n_mcmc"],
-                predecessors=Predecessors(predecessors, ints["mcmc_chains"], ints["mh_steps"]),
-                queue_capacity=ints["queue_capacity"], queue_threshold=queue_threshold,
-                model_term=model_term, verify=ints["verify"], random_share=random_share,
-                **flags)
-        self.planner = make_planner(planner, self.memory, self.model, self.candidates, **common)
+        self.planner = make_planner(p.kind, self.memory, self.model, self.candidates,
+                                    **self._planner_options(plan_rng))
         self.n_backups_ = 0
         self._reset_model_counters()
+
+    @property
+    def planner_name(self) -> str:
+        """The planner: ``"prioritized"``, ``"random"`` or ``"lookahead"``."""
+        return self.planning.kind
+
+    @property
+    def plan_after(self) -> int:
+        """Real transitions the model learns from before planning starts."""
+        return self.planning.plan_after
+
+    def _planner_options(self, rng: np.random.Generator) -> dict[str, Any]:
+        """:func:`~lazyrl.planning.planners.make_planner`'s options from :attr:`planning`."""
+        p = self.planning
+        options: dict[str, Any] = {
+            "gamma": self.gamma, "rng": rng, "batch": p.batch_backups,
+            "next_action": p.next_action, "alpha": p.alpha,
+            "inserts_per_step": p.inserts_per_step}
+        if p.kind == "lookahead":
+            options.update(depth=p.lookahead_depth, state_box=self._obs_box)
+        elif p.kind == "prioritized":
+            options.update(
+                n_random=p.n_random, n_predecessors=p.n_predecessors,
+                predecessors=Predecessors(p.predecessors, p.mcmc_chains, p.mh_steps),
+                queue_capacity=p.queue_capacity, queue_threshold=p.queue_threshold,
+                model_term=p.model_term, verify=p.verify, random_share=p.random_share,
+                own_change=p.own_change, pipeline=p.pipeline, fallback=p.fallback)
+        return options
 
     def _reset_model_counters(self) -> None:
         self._act_s = 0.0
@@ -282,28 +157,20 @@ exploration_decay, exploration_min_scale
 
     # -- DoModelBasedRL -------------------------------------------------------------------
 
-    def _observe(
-        self,
-        obs: FloatArray,
-        action: FloatArray,
-        reward: float,
-        next_obs: FloatArray,
-        terminated: bool,
-        next_action: FloatArray | None,
-    ) -> None:
+    def _observe(self, t: Transition, next_action: FloatArray | None) -> None:
         # (2) the real step (s, a) -> (r, s') is given; its states feed the random candidates
-        self.candidates.observe(next_obs)
+        self.candidates.observe(t.next_obs)
         # (3) update the model; Δθ_M is the change in the model
         t0 = time.perf_counter()
-        delta_theta = self.model.partial_fit(obs, action, reward, next_obs, terminated)
+        delta_theta = self.model.partial_fit(*t)
         self._model_s += time.perf_counter() - t0
         # (4) value-propagate the real transition (kr-q's SARSA target) -> ΔQ
-        result = self._update(obs, action, reward, next_obs, terminated, next_action)
+        result = cast(UpdateResult, self._update(t, next_action))
         self._real_steps += 1
         if self.model.n_updates_ < self.plan_after:
             return
         # (5)-(7) plan while the budget lasts
-        step = RealStep(obs, action, next_obs, terminated, next_action, delta_theta,
+        step = RealStep(t.obs, t.action, t.next_obs, bool(t.terminated), next_action, delta_theta,
                         result.indices, result.delta_q)
         before = self.planner.stats.backups
         self.planner.plan(step, self.budget)
@@ -347,33 +214,3 @@ exploration_decay, exploration_min_scale
             **self.planner.extra_stats(),
         })
         return record
-
-
-def _preset_factory(planner: str, agent: str) -> Callable[..., ModelBasedAgent]:
-    """A :func:`~lazyrl.agents.make_agent` factory with the planner fixed; its signature is
-    :class:`ModelBasedAgent`'s without ``planner`` (make_agent checks names by it)."""
-
-    def factory(env: gym.Env, seed: int | None = None, **params: Any) -> ModelBasedAgent:
-        if "planner" in params:
-            raise ValueError(f"the {agent} agent fixes planner={planner!r}; use the agent "
-                             "name (ps / dyna / lookahead) to choose the planner")
-        return ModelBasedAgent(env, seed, planner=planner, **params)
-
-    signature = inspect.signature(ModelBasedAgent)
-    factory.__signature__ = signature.replace(  # type: ignore[attr-defined]
-        parameters=[p for p in signature.parameters.values() if p.name != "planner"],
-        return_annotation=ModelBasedAgent,
-    )
-    factory.__name__ = factory.__qualname__ = f"make_{agent}"
-    factory.__doc__ = f"Build :class:`ModelBasedAgent` with ``planner={planner!r}`` ({agent})."
-    return factory
-
-
-make_ps = _preset_factory("prioritized", "ps")
-"""``ps``: :class:`ModelBasedAgent` with prioritized sweeping (§4)."""
-make_dyna = _preset_factory("random", "dyna")
-"""``dyna``: :class:`ModelBasedAgent` with random (Dyna) planning (§4, DOMAINS.md §6.3)."""
-make_lookahead = _preset_factory("lookahead", "lookahead")
-"""``lookahead``: :class:`ModelBasedAgent` with N-step forward simulation (§4)."""
-
-__all__ = ["ModelBasedAgent", "make_dyna", "make_lookahead", "make_ps"]

@@ -2,11 +2,11 @@
 
 A one-hidden-layer tanh network ``Q_w(s, a)`` over ψ = (s, a) scaled to [−1, 1], learned by
 the semi-gradient SARSA rule of §2, ``w ← w + α δ ∇_w Q_w(s, a)`` with
-``δ = r + γ (1 − terminated) Q_w(s', a') − Q_w(s, a)`` (DOMAINS.md §6.1, §8.14). The greedy
+``δ = r + γ (1 − terminated) Q_w(s', a') − Q_w(s, a)`` (``docs/design.md §3``). The greedy
 action comes from the same action search as the instance-based agents
 (:func:`lazyrl.action_search.greedy_actions`), given the network's analytic ∂Q/∂a.
 
-The network math is pure functions over a batch of inputs (STYLE.md 2–3); the agent holds
+The network math is pure functions over a batch of inputs; :class:`NeuralQFunction` holds
 the weights and calls them.
 
 Measured behaviour (CC-A, γ = 0.99): the network learns to keep the cart in the world but
@@ -25,28 +25,18 @@ apart.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import gymnasium as gym
 import numpy as np
 
-from lazyrl._validation import (
-    check_int,
-    check_positive,
-    check_real,
-    check_seed,
-)
-from lazyrl.action_search import DEFAULT_GRAD_STEPS, candidate_grid, greedy_actions
-from lazyrl.agents.exploration import (
-    DEFAULT_DECAY,
-    DEFAULT_MIN_SCALE,
-    DEFAULT_SCALE,
-    GaussianExploration,
-    observation_box,
-    resolve_obs_bounds,
-)
+from lazyrl.action_search import candidate_grid, greedy_actions
 from lazyrl.agents.sarsa import SarsaAgent
+from lazyrl.agents.settings import ExplorationConfig, NetworkConfig, resolve
 from lazyrl.types import FloatArray
+
+__all__ = ["MLPParams", "NetworkStep", "NeuralQ", "NeuralQFunction", "mlp_forward",
+           "mlp_init", "mlp_input_grad", "mlp_param_grad", "mlp_value_and_input_grad"]
 
 
 class MLPParams(NamedTuple):
@@ -154,93 +144,34 @@ def scale_to_unit(values: FloatArray, low: FloatArray, high: FloatArray) -> Floa
     return 2.0 * (values - low) / (high - low) - 1.0
 
 
-class NeuralQ(SarsaAgent):
-    """SARSA with a one-hidden-layer tanh network Q-function (§2; DOMAINS.md §8.14).
+class NeuralQFunction:
+    """The network Q-function of ``nn-q`` as a :class:`~lazyrl.agents.sarsa.QLearner`.
 
     Parameters
     ----------
-    env : gymnasium.Env
-        Any env with one-dimensional Box observation and (finite) action spaces.
-    seed : int or None
-        Seeds the weight initialisation, the exploration noise and the first ``reset``.
-    gamma : float, default 0.99
-        Discount factor (DOMAINS.md §8.4).
-    learning_rate : float, default 0.002
-        α of the semi-gradient step ``w ← w + α δ ∇_w Q``. Chosen on CC-A with the Figure 1
-        schedule (100 trials, 2–3 seeds, α ∈ {0.0005, …, 0.2}): α ≥ 0.005 diverged or left
-        almost every trial failing; 0.001–0.002 failed least (30–40 of 100 trials). No α
-        tried made the greedy policy beat the zero action there (see the module notes).
-    n_hidden : int, default 20
-        Hidden tanh units (DOMAINS.md §6.1).
-    init_scale : float, default 1.0
-        Initial weight standard deviation times √fan-in.
-    q0 : float, default 0.0
-        Initial output bias (the network's initial prediction, ≈ the instance prior Q₀).
-    obs_bounds : None or (low, high)
-        Observation box mapped to [−1, 1]; default :func:`scale_bounds_for(env)
-        <lazyrl.memory.scaling.scale_bounds_for>`.
-    exploration_scale, exploration_decay, exploration_min_scale : float
-        Gaussian exploration noise (:class:`~lazyrl.agents.exploration.GaussianExploration`).
-    n_grid : int, default 21
-        Grid candidates per action dimension in the greedy-action search.
-    grad_steps : int, default 3
-        Projected gradient-ascent steps refining the best candidate.
+    obs_low, obs_high, act_low, act_high : ndarray
+        The boxes ψ = (s, a) is mapped to [−1, 1] from.
+    config : NetworkConfig
+        The network's settings (:class:`~lazyrl.agents.settings.NetworkConfig`).
+    rng : numpy.random.Generator
+        Draws the initial weights.
 
-    Notes
-    -----
-    Observations are clipped into :func:`~lazyrl.agents.exploration.observation_box`
-    before they reach the network (``predict([1e308, 1e308])`` on CC-A overflowed to
-    ``inf`` in the input scaling and returned −1; it now returns the action at the corner
-    of the observation space). A learning run never sees the difference: its observations
-    lie in the observation space.
+    Attributes
+    ----------
+    params_ : MLPParams
+        The weights.
     """
 
-    def __init__(
-        self,
-        env: gym.Env,
-        seed: int | None = None,
-        *,
-        gamma: float = 0.99,
-        learning_rate: float = 0.002,
-        n_hidden: int = 20,
-        init_scale: float = 1.0,
-        q0: float = 0.0,
-        obs_bounds: Any = None,
-        exploration_scale: float = DEFAULT_SCALE,
-        exploration_decay: float = DEFAULT_DECAY,
-        exploration_min_scale: float = DEFAULT_MIN_SCALE,
-        n_grid: int = 21,
-        grad_steps: int = DEFAULT_GRAD_STEPS,
-    ) -> None:
-        super().__init__(env, check_seed(seed))
-        self.gamma = check_real(gamma, "gamma", low=0.0, high=1.0)
-        self.learning_rate = check_positive(learning_rate, "learning_rate")
-        self.n_hidden = check_int(n_hidden, "n_hidden", low=1)
-        self.init_scale = check_positive(init_scale, "init_scale", allow_zero=True)
-        self.q0 = check_real(q0, "q0")
-        self.n_grid = check_int(n_grid, "n_grid", low=2)
-        self.grad_steps = check_int(grad_steps, "grad_steps", low=0)
-        self.exploration = GaussianExploration(
-            self.action_low,
-            self.action_high,
-            scale=exploration_scale,
-            decay=exploration_decay,
-            min_scale=exploration_min_scale,
-        )
-        self.obs_low, self.obs_high = resolve_obs_bounds(env, obs_bounds, self.obs_dim)
-        self._obs_box = observation_box(self.observation_space, self.obs_low, self.obs_high)
-        self._in_low = np.concatenate([self.obs_low, self.action_low])
-        self._in_high = np.concatenate([self.obs_high, self.action_high])
-        self._grid = candidate_grid(self.action_low, self.action_high, self.n_grid)
-        self.params_ = mlp_init(
-            self.obs_dim + self.act_dim, self.n_hidden, self.init_scale, self.q0, self.rng
-        )
-        self.n_updates_ = 0
-        self._trial_updates = 0
-        self._trial_abs_td = 0.0
-        self._trial_sigma = float(np.mean(self.exploration.sigma))
-
-    # -- the Q-function ---------------------------------------------------------
+    def __init__(self, obs_low: FloatArray, obs_high: FloatArray, act_low: FloatArray,
+                 act_high: FloatArray, config: NetworkConfig, rng: np.random.Generator) -> None:
+        self.config = config
+        self.obs_dim = int(obs_low.size)
+        self.action_low, self.action_high = act_low, act_high
+        self._in_low = np.concatenate([obs_low, act_low])
+        self._in_high = np.concatenate([obs_high, act_high])
+        self._grid = candidate_grid(act_low, act_high, config.n_grid)
+        self.params_ = mlp_init(self._in_low.size, config.n_hidden, config.init_scale,
+                                config.q0, rng)
 
     def _inputs(self, obs: FloatArray, actions: FloatArray) -> FloatArray:
         psi = np.concatenate([np.atleast_2d(obs), np.atleast_2d(actions)], axis=1)
@@ -249,6 +180,10 @@ class NeuralQ(SarsaAgent):
     def q_values(self, obs: FloatArray, actions: FloatArray) -> FloatArray:
         """``Q(s, a)`` for a batch: obs (m, obs_dim), actions (m, act_dim) → (m,)."""
         return mlp_forward(self.params_, self._inputs(obs, actions))[0]
+
+    def q_value(self, obs: FloatArray, action: FloatArray) -> float:
+        """``Q(s, a)`` of one observation and action."""
+        return float(self.q_values(obs, action)[0])
 
     def q_value_and_action_grad(
         self, obs: FloatArray, actions: FloatArray
@@ -263,82 +198,94 @@ class NeuralQ(SarsaAgent):
         return self.q_value_and_action_grad(obs, actions)[1]
 
     def greedy_action(self, obs: FloatArray) -> tuple[FloatArray, float]:
-        """``argmax_a Q(s, a)`` over the action box by the shared search (grid of
+        """``argmax_a Q(s, a)`` over the action box by the shared search (a grid of
         ``n_grid`` candidates, then ``grad_steps`` gradient steps on the analytic ∂Q/∂a),
         and its value."""
         actions, values = greedy_actions(
-            self.q_values,
-            np.atleast_2d(obs),
-            self.action_low,
-            self.action_high,
-            n_grid=self.n_grid,
-            grad_steps=self.grad_steps,
-            value_and_grad_fn=self.q_value_and_action_grad,
-            grid=self._grid,
-        )
+            self.q_values, np.atleast_2d(obs), self.action_low, self.action_high,
+            n_grid=self.config.n_grid, grad_steps=self.config.grad_steps,
+            value_and_grad_fn=self.q_value_and_action_grad, grid=self._grid)
         return actions[0], float(values[0])
 
-    # -- BaseAgent hooks --------------------------------------------------------
-
-    def update(
-        self,
-        obs: FloatArray,
-        action: FloatArray,
-        reward: float,
-        next_obs: FloatArray,
-        terminated: bool,
-        next_action: FloatArray | None,
-    ) -> float:
-        """Apply ``w ← w + α δ ∇_w Q(s, a)`` and return the TD error δ.
-
-        ``δ = r + γ (1 − terminated) Q(s', a') − Q(s, a)``; a terminal step (or
-        ``next_action is None``) does not bootstrap.
-
-        Raises
-        ------
-        TypeError, ValueError
-            For a bad transition (:meth:`check_transition`: a NaN or infinite reward, an
-            observation of the wrong shape, ...), before any weight changes. A NaN reward
-            used to turn all the weights into NaN.
-        """
-        return self._update(*self.check_transition(
-            obs, action, reward, next_obs, terminated, next_action))
-
-    def _update(
-        self,
-        obs: FloatArray,
-        action: FloatArray,
-        reward: float,
-        next_obs: FloatArray,
-        terminated: bool,
-        next_action: FloatArray | None,
-    ) -> float:
+    def td_update(self, obs: FloatArray, action: FloatArray, target: float) -> NetworkStep:
+        """``w ← w + α δ ∇_w Q(s, a)`` with ``δ = target − Q(s, a)`` (paper §2)."""
         x = self._inputs(obs, action)
-        q_sa = float(mlp_forward(self.params_, x)[0][0])
-        bootstrap = 0.0
-        if not terminated and next_action is not None:
-            bootstrap = float(self.q_values(next_obs, next_action)[0])
-        delta = float(reward) + self.gamma * bootstrap - q_sa
+        delta = target - float(mlp_forward(self.params_, x)[0][0])
         grad = mlp_param_grad(self.params_, x)
-        step = self.learning_rate * delta
-        pairs = zip(self.params_, grad, strict=True)
-        self.params_ = MLPParams(*(p + step * g[0] for p, g in pairs))
-        self.n_updates_ += 1
-        self._trial_updates += 1
-        self._trial_abs_td += abs(delta)
-        return delta
+        step = self.config.learning_rate * delta
+        self.params_ = MLPParams(*(p + step * g[0]
+                                   for p, g in zip(self.params_, grad, strict=True)))
+        return NetworkStep(delta)
 
-    def _begin_trial(self, obs: FloatArray) -> None:
-        self._trial_updates = 0
-        self._trial_abs_td = 0.0
-        self._trial_sigma = float(np.mean(self.exploration.sigma))
+    def weight_norm(self) -> float:
+        """The Euclidean norm of all the weights."""
+        return float(np.sqrt(sum(float(np.sum(p * p)) for p in self.params_)))
 
-    def _trial_stats(self) -> dict[str, Any]:
-        norm = float(np.sqrt(sum(float(np.sum(p * p)) for p in self.params_)))
-        mean_td = self._trial_abs_td / self._trial_updates if self._trial_updates else 0.0
-        return {
-            "updates": self._trial_updates,
-            "weight_norm": norm,
-            "mean_abs_td": mean_td,
-            "exploration_sigma": self._trial_sigma,
-        }
+    def trial_record(self, counts: dict[str, Any]) -> dict[str, Any]:
+        """The agent's counts with the weights' norm (no instances to count)."""
+        return {"updates": counts["updates"], "weight_norm": self.weight_norm(),
+                "mean_abs_td": counts["mean_abs_td"],
+                "exploration_sigma": counts["exploration_sigma"]}
+
+
+class NetworkStep(NamedTuple):
+    """What :meth:`NeuralQFunction.td_update` reports."""
+
+    td_error: float
+    inserted: bool = False
+
+
+class NeuralQ(SarsaAgent):
+    """SARSA with a one-hidden-layer tanh network Q-function (paper §2, Figure 1).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        Any env with one-dimensional Box observation and (finite) action spaces.
+    seed : int or None
+        Seeds the weight initialisation, the exploration noise and the first ``reset``.
+    network : NetworkConfig, mapping or None
+        The network's settings (:class:`~lazyrl.agents.settings.NetworkConfig`).
+    exploration : ExplorationConfig, mapping or None
+        The exploration noise (:class:`~lazyrl.agents.settings.ExplorationConfig`).
+    gamma : float
+        Discount factor (0.99).
+    obs_bounds : None or (low, high)
+        Observation box mapped to [−1, 1]; default the env's ``scale_bounds``.
+    **settings
+        Flat names of the settings (``learning_rate=0.001``; :mod:`lazyrl.agents.settings`).
+
+    Notes
+    -----
+    Observations are clipped into :func:`~lazyrl.agents.exploration.observation_box`
+    before they reach the network (``predict([1e308, 1e308])`` on CC-A overflowed to
+    ``inf`` in the input scaling and returned −1; it now returns the action at the corner
+    of the observation space). A learning run never sees the difference: its observations
+    lie in the observation space. How the learning rate was chosen:
+    ``docs/results/README.md`` ("nn-q").
+    """
+
+    COMPONENTS: ClassVar[tuple[str, ...]] = ("network", "exploration")
+    """The settings components it takes (:mod:`lazyrl.agents.settings`)."""
+    TOP: ClassVar[tuple[str, ...]] = ("gamma", "obs_bounds")
+    """Its own keywords."""
+
+    def __init__(self, env: gym.Env, seed: int | None = None, *,
+                 network: NetworkConfig | dict[str, Any] | None = None,
+                 exploration: ExplorationConfig | dict[str, Any] | None = None,
+                 gamma: float = 0.99, obs_bounds: Any = None, **settings: Any) -> None:
+        configs = resolve({"network": network, "exploration": exploration}, settings)
+        super().__init__(env, seed, exploration=configs["exploration"], gamma=gamma,
+                         obs_bounds=obs_bounds)
+        self.network = NeuralQFunction(self.obs_low, self.obs_high, self.action_low,
+                                       self.action_high, configs["network"], self.rng)
+        self.learner = self.network
+
+    @property
+    def params_(self) -> MLPParams:
+        """The network's weights."""
+        return self.network.params_
+
+    def q_values(self, obs: FloatArray, actions: FloatArray) -> FloatArray:
+        """``Q(s, a)`` for a batch (:meth:`NeuralQFunction.q_values`)."""
+        return self.network.q_values(obs, actions)

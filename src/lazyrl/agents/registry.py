@@ -1,15 +1,18 @@
 """Agents by name: :func:`make_agent` and :func:`list_agents` (SB3-style factory).
 
-Built-in agents are registered as ``"module:callable"`` strings and imported only
-when made, so ``import lazyrl`` stays light.
+A registered name is a factory (a class or function, given as ``"module:callable"`` and
+imported only when made, so ``import lazyrl`` stays light) plus, for a *preset*, the settings
+it applies (``ps-100`` is the ``ps`` agent with Figure 3's large budget) and the settings it
+fixes (``kr-q`` fixes the smoother). The built-in agents and presets are in
+:mod:`lazyrl.agents.presets`.
 """
 
 from __future__ import annotations
 
 import importlib
 import inspect
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -30,6 +33,11 @@ class AgentSpec:
     """One line for ``lazyrl list``."""
     learns: bool = True
     """``False`` for reference controllers whose ``learn`` does nothing."""
+    defaults: Mapping[str, Any] = field(default_factory=dict)
+    """Settings the name applies before the user's (flat names or nested components,
+    :mod:`lazyrl.agents.settings`)."""
+    fixed: tuple[str, ...] = ()
+    """Flat names of settings the name defines, which a user may not override."""
 
     def load(self) -> Callable[..., Agent]:
         """Import and return the factory."""
@@ -43,12 +51,21 @@ _REGISTRY: dict[str, AgentSpec] = {}
 
 
 def register_agent(
-    name: str, factory: str | Callable[..., Agent], summary: str, *, learns: bool = True
+    name: str, factory: str | Callable[..., Agent], summary: str, *, learns: bool = True,
+    defaults: Mapping[str, Any] | None = None, fixed: tuple[str, ...] = (),
 ) -> None:
-    """Register an agent factory under ``name`` (replacing any earlier one)."""
+    """Register an agent factory (or a preset of one) under ``name``, replacing any earlier
+    one; see :class:`AgentSpec`."""
     if not name or not isinstance(name, str):
         raise ValueError(f"agent name must be a non-empty string, got {name!r}")
-    _REGISTRY[name] = AgentSpec(name, factory, summary, learns)
+    _REGISTRY[name] = AgentSpec(name, factory, summary, learns, dict(defaults or {}),
+                                tuple(fixed))
+
+
+def register_spec(spec: AgentSpec) -> None:
+    """Register a whole :class:`AgentSpec` (a worker process re-registering what its parent's
+    registry held, presets' settings included)."""
+    _REGISTRY[spec.name] = spec
 
 
 def list_agents() -> list[str]:
@@ -90,17 +107,62 @@ def make_agent(name: str, env: gym.Env | str, seed: int | None = None, **params:
         On a bad seed or parameter value, naming it, its value and what it accepts.
     """
     seed = check_seed(seed)
-    factory = agent_spec(name).load()
+    spec = agent_spec(name)
+    factory = spec.load()
     if isinstance(env, str):
         env = gym.make(env)
-    _check_params(name, factory, params)
-    agent = factory(env, seed=seed, **params)
-    # what the agent was made with, for its checkpoints' metadata (docs/checkpoints.md)
-    setattr(agent, "make_params_", dict(params))  # noqa: B010 (Agent is a Protocol)
+    settings = settings_of(spec, params)
+    agent = factory(env, seed=seed, **settings)
+    # what the agent was made as, for its checkpoints' metadata (docs/checkpoints.md)
+    setattr(agent, "make_name_", name)  # noqa: B010 (Agent is a Protocol)
+    setattr(agent, "make_params_", dict(params))  # noqa: B010
     return agent
 
 
-def _check_params(name: str, factory: Callable[..., Any], params: dict[str, Any]) -> None:
+def settings_of(spec: AgentSpec, params: Mapping[str, Any]) -> dict[str, Any]:
+    """The keyword arguments :func:`make_agent` passes ``spec``'s factory: the preset's
+    settings with the user's ``params`` on top, nested by component for a learning agent.
+
+    Raises
+    ------
+    ValueError
+        On a parameter the agent does not take (the message lists the ones it does) or one
+        the preset fixes.
+    """
+    from lazyrl.agents.settings import flat, merged, nest
+
+    factory = spec.load()
+    components = getattr(factory, "COMPONENTS", None)
+    if components is None:  # a plain factory: its signature says what it takes
+        _check_signature(spec.name, factory, params)
+        return {**spec.defaults, **params}
+    top = tuple(getattr(factory, "TOP", ()))
+    try:
+        user = nest(params, components, top)
+    except ValueError as exc:
+        raise ValueError(f"agent {spec.name!r} has {exc}") from None
+    touched = set(params) | {flat(f, c) for c in components
+                             for f in (user.get(c) or {}) if isinstance(user.get(c), dict)}
+    clash = sorted(touched & set(spec.fixed))
+    if clash:
+        raise ValueError(f"the {spec.name} agent fixes {clash}; choose another agent name "
+                         f"for other values (lazyrl list)")
+    return merged(nest(spec.defaults, components, top), user)
+
+
+def check_params(name: str, params: Mapping[str, Any]) -> None:
+    """Refuse the parameters the agent registered as ``name`` does not take, or that it
+    fixes (the runner's preflight check; :func:`make_agent` makes the same check).
+
+    Raises
+    ------
+    ValueError
+        Naming the parameter and listing the ones the agent takes.
+    """
+    settings_of(agent_spec(name), params)
+
+
+def _check_signature(name: str, factory: Callable[..., Any], params: Mapping[str, Any]) -> None:
     try:
         signature = inspect.signature(factory)
     except (TypeError, ValueError):  # builtins without a signature: let the call decide
@@ -121,61 +183,9 @@ def _check_params(name: str, factory: Callable[..., Any], params: dict[str, Any]
 
 
 def _register_builtins() -> None:
-    register_agent(
-        "random",
-        "lazyrl.agents.reference:RandomAgent",
-        "uniform random actions (any Box env)",
-        learns=False,
-    )
-    register_agent(
-        "lqr",
-        "lazyrl.agents.reference:LQRAgent",
-        "LQR reference: cart-centering, cart-pole (about upright), lane following "
-        "(plus curvature feed-forward)",
-        learns=False,
-    )
-    register_agent(
-        "idm",
-        "lazyrl.agents.reference:IDMAgent",
-        "Intelligent Driver Model reference for tailgating",
-        learns=False,
-    )
-    register_agent(
-        "time-gap",
-        "lazyrl.agents.reference:TimeGapAgent",
-        "constant-time-gap ACC law reference for tailgating",
-        learns=False,
-    )
-    register_agent(
-        "kr-q",
-        "lazyrl.agents.instance_sarsa:make_kr_q",
-        "instance-based SARSA, kernel-regression Q-function (§2)",
-    )
-    register_agent(
-        "lwr-q",
-        "lazyrl.agents.instance_sarsa:make_lwr_q",
-        "instance-based SARSA, locally-weighted-regression Q-function (§2)",
-    )
-    register_agent(
-        "nn-q",
-        "lazyrl.agents.neural_q:NeuralQ",
-        "SARSA with a one-hidden-layer tanh network, the Figure 1 baseline (§2)",
-    )
-    register_agent(
-        "ps",
-        "lazyrl.agents.model_based:make_ps",
-        "model-based SARSA with a DPN model and continuous prioritized sweeping (§4)",
-    )
-    register_agent(
-        "dyna",
-        "lazyrl.agents.model_based:make_dyna",
-        "model-based SARSA with a DPN model and random (Dyna) planning backups (§4)",
-    )
-    register_agent(
-        "lookahead",
-        "lazyrl.agents.model_based:make_lookahead",
-        "model-based SARSA with a DPN model and N-step lookahead backups (§4)",
-    )
+    from lazyrl.agents.presets import register_builtins
+
+    register_builtins()
 
 
 _register_builtins()

@@ -61,9 +61,10 @@ _REFERENCE_AGENTS = {
 def agent_name(agent: Any) -> str:
     """The registered name (:func:`lazyrl.list_agents`) of the agent ``agent`` is.
 
-    The planner decides among ``ps``/``dyna``/``lookahead`` and the smoother between
-    ``kr-q``/``lwr-q``; a user's agent class names itself with a ``checkpoint_name``
-    attribute.
+    The name :func:`~lazyrl.agents.make_agent` made it by (a preset such as ``ps-100``);
+    for an agent built from its class, the planner decides among ``ps``/``dyna``/``lookahead``
+    and the smoother between ``kr-q``/``lwr-q``; a user's agent class names itself with a
+    ``checkpoint_name`` attribute.
 
     Raises
     ------
@@ -73,13 +74,16 @@ def agent_name(agent: Any) -> str:
     own = getattr(agent, "checkpoint_name", None)
     if isinstance(own, str):
         return own
+    made = getattr(agent, "make_name_", None)  # the name make_agent made it by (a preset)
+    if isinstance(made, str):
+        return made
     from lazyrl.agents.instance_sarsa import InstanceSarsa
     from lazyrl.agents.model_based import ModelBasedAgent
 
     if isinstance(agent, ModelBasedAgent):
         return _PLANNER_AGENTS[agent.planner_name]
     if isinstance(agent, InstanceSarsa):
-        return f"{agent.smoother}-q"
+        return f"{agent.memory.smoother}-q"
     name = _REFERENCE_AGENTS.get(class_name(type(agent)))
     if name is None:
         raise TypeError(f"cannot tell the registered name of a {type(agent).__qualname__}: "

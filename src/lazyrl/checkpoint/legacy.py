@@ -46,6 +46,8 @@ def _allowed() -> dict[tuple[str, str], Any]:
     for fn in function_table().values():
         module = getattr(fn, "__module__", None) or "numpy"  # ufuncs have no __module__
         table[(module, getattr(fn, "__qualname__", fn.__name__))] = fn
+        if module == "lazyrl.model.expressions":  # where lazyrl 0.1 defined them
+            table[("lazyrl.model.features", fn.__name__)] = fn
         if module.startswith("numpy"):
             table[("numpy", fn.__name__)] = fn
         if module == "_operator":

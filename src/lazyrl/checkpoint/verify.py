@@ -120,8 +120,8 @@ def _check_model(model: Any) -> None:
 
 def _check_network(agent: Any) -> None:
     params = agent.params_
-    n_in = agent.obs_dim + agent.act_dim
-    shapes = ((agent.n_hidden, n_in), (agent.n_hidden,), (agent.n_hidden,), ())
+    n_in, n_hidden = agent.obs_dim + agent.act_dim, agent.network.config.n_hidden
+    shapes = ((n_hidden, n_in), (n_hidden,), (n_hidden,), ())
     for value, shape, name in zip(params, shapes, ("w1", "b1", "w2", "b2"), strict=True):
         _need(np.shape(value) == shape, f"network weights {name} must have shape {shape}")
         _finite(value, f"network weights {name}")

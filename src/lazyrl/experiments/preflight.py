@@ -18,7 +18,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from lazyrl.agents.registry import _check_params, agent_spec, make_agent
+from lazyrl.agents.registry import check_params, make_agent
 from lazyrl.experiments.catalog import get_experiment, legacy_analysis_notice
 from lazyrl.experiments.config import EnvConfig, ExperimentConfig
 from lazyrl.experiments.jsonio import read_json
@@ -157,8 +157,7 @@ def check_agents(cfg: ExperimentConfig, specs: EnvSpecs) -> None:
 def _check_agent(env_cfg: EnvConfig, spec: gym.envs.registration.EnvSpec, name: str,
                  label: str, params: dict[str, Any]) -> None:
     try:
-        factory = agent_spec(name).load()
-        _check_params(name, factory, params)
+        check_params(name, params)
         env = gym.make(spec, **env_cfg.kwargs)
         try:
             make_agent(name, env, seed=0, **params)

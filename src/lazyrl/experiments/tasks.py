@@ -23,7 +23,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from lazyrl.agents.registry import AgentSpec, agent_spec, make_agent, register_agent
+from lazyrl.agents.registry import AgentSpec, agent_spec, make_agent, register_spec
 from lazyrl.experiments.config import EvalConfig, ExperimentConfig
 from lazyrl.experiments.evaluation import evaluate, zero_action_return
 from lazyrl.experiments.wrappers import StartSchedule
@@ -61,9 +61,8 @@ class AgentRun:
 
     def make(self, env: gym.Env[Any, Any], seed: int) -> Any:
         """The agent on ``env``, seeded with ``seed`` (registered here first)."""
-        s = self.spec
-        register_agent(s.name, s.factory, s.summary, learns=s.learns)
-        return make_agent(s.name, env, seed=seed, **self.params)
+        register_spec(self.spec)
+        return make_agent(self.spec.name, env, seed=seed, **self.params)
 
 
 @dataclass(frozen=True)

@@ -1,12 +1,13 @@
 """Saving, restoring and bulk-loading an :class:`~lazyrl.memory.InstanceQ`.
 
 A memory is its configuration plus the scaled points and values of its live instances
-(:func:`state_dict`); the indexes and caches are rebuilt from those (DESIGN.md "The instance
-memory"). Pickling keeps the ids (the trees are rebuilt on load, the caches dropped).
+(:func:`state_dict`); the indexes and caches are rebuilt from those (``docs/design.md §3``).
+A checkpoint keeps the ids (the trees are rebuilt on load, the caches dropped).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -24,12 +25,7 @@ def config(mem: InstanceQ) -> dict[str, Any]:
     return {
         "obs_low": mem._obs_scaler.low.tolist(), "obs_high": mem._obs_scaler.high.tolist(),
         "act_low": mem._act_scaler.low.tolist(), "act_high": mem._act_scaler.high.tolist(),
-        "smoother": mem.smoother, "kernel": mem.kernel, "tau": mem.tau, "k": mem.k,
-        "radius": mem.radius, "alpha": mem.alpha, "epsilon": mem.epsilon,
-        "min_distance": mem.min_distance, "q0": mem.q0, "ridge": mem.ridge,
-        "max_instances": mem.max_instances, "n_grid": mem.n_grid,
-        "grad_steps": mem.grad_steps, "prior_weight": mem.prior_weight,
-        "n_extra": mem.n_extra, "batch_update": mem.batch_update,
+        **dataclasses.asdict(mem.config),
     }
 
 

@@ -27,22 +27,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lazyrl._validation import (
-    check_choice,
-    check_int,
-    check_positive,
-    check_real,
-    describe,
-)
-from lazyrl.action_search import DEFAULT_GRAD_STEPS, candidate_grid
+from lazyrl._validation import check_config, describe
+from lazyrl.action_search import candidate_grid
 from lazyrl.memory import acting, learning, persistence
 from lazyrl.memory.candidates import StateCandidates
+from lazyrl.memory.config import MemoryConfig
 from lazyrl.memory.index import IntArray, NeighbourIndex
-from lazyrl.memory.kernels import KERNELS, get_kernel
+from lazyrl.memory.kernels import get_kernel
 from lazyrl.memory.learning import INSERT_MODES, BatchUpdateResult, UpdateResult
 from lazyrl.memory.neighbours import Neighbours, coefficients, exact_smoother, neighbours_of
 from lazyrl.memory.scaling import UnitBoxScaler
-from lazyrl.memory.smoothers import SMOOTHERS, predict_linear
+from lazyrl.memory.smoothers import predict_linear
 from lazyrl.types import FloatArray
 
 __all__ = ["INSERT_MODES", "BatchUpdateResult", "InstanceQ", "UpdateResult"]
@@ -56,114 +51,59 @@ class InstanceQ:
     obs_low, obs_high, act_low, act_high : (obs_dim,), (act_dim,) arrays
         Finite scaling bounds (:func:`lazyrl.memory.scaling.scale_bounds_for`); ψ is mapped
         by ``(ψ − low)/(high − low)`` and every distance below is in those units.
-    smoother : {"kr", "lwr"}
-    kernel : {"gaussian", "exponential", "epanechnikov"}
-    tau : float
-        Kernel width τ.
-    k : int
-        Most neighbours per query.
-    radius : float
-        Neighbours lie within ``radius · τ``.
-    alpha : float
-        TD step size α.
-    epsilon : float
-        Insert when ``|δ| > ε`` (error before the update) ...
-    min_distance : float
-        ... or when no neighbour lies within ``min_distance · τ`` (0: only when the query has
-        no neighbour at all within the radius).
-    q0 : float
-        Prior value of an empty neighbourhood (optimistic by default in the cost domains).
-    ridge : float
-        LWR's relative ridge λ_rel on the slopes.
-    max_instances : int, optional
-        Memory cap; beyond it each insertion evicts the most redundant of 32 sampled
-        instances (:func:`lazyrl.memory.eviction.eviction_victim`). Off by default, as in
-        the paper.
-    n_grid, grad_steps : int
-        Greedy search: grid size and gradient-ascent steps
-        (:func:`lazyrl.action_search.greedy_actions`).
-    prior_weight : float
-        Weight w₀ of Q₀ as a pseudo-neighbour (:func:`~lazyrl.memory.smoothers.blend_prior`);
-        0 (the default) makes Q₀ count only where there is no neighbour.
-    n_extra : int
-        The actions of this many nearest state-neighbours join the greedy candidates (they
-        come with the search's state query at no extra query).
+    config : MemoryConfig, mapping or None
+        The settings (:class:`~lazyrl.memory.config.MemoryConfig`, where each is
+        documented); ``None`` for the defaults.
     rng : numpy.random.Generator or seed, optional
         Used by eviction sampling and the vector-action candidate set.
-    batch_update : {"sum", "mean", "averager"}
-        How :meth:`update_batch` (the planners' simulated backups; real steps use
-        :meth:`update`) changes the instances its rows share.
+    **settings
+        Fields of :class:`~lazyrl.memory.config.MemoryConfig` overriding ``config``'s
+        (``InstanceQ(low, high, a_low, a_high, tau=0.2)``).
 
-        * ``"sum"`` (default): every row's ``α δ_r g_ri`` is added, ``δ_r`` the row's TD
-          error (the paper's rule, applied to all rows at once). When the rows' weights on
-          one instance add up past 1 (a planning round backs up nearby ψ together) the
-          instance moves past every row's target: 20 rows at one ψ with α = 0.3 move it 6×
-          the distance to the target.
-        * ``"mean"``: the instance's summed change is divided by ``max(1, Σ_r |g_ri|)``, so
-          it moves by α times the weight-averaged TD error, as one row alone would. Rows
-          that share nothing are updated exactly as with ``"sum"``.
-        * ``"averager"`` (KR only): as ``"mean"`` with the changes ``α g_ri (y_r − Q_i)``:
-          each instance moves toward the rows' targets ``y_r`` instead of by the error of
-          the smoothed prediction, so a new value is a convex combination of the old one
-          and the targets, and no stored value can leave the targets' range (kernel
-          regression as an averager, Gordon 1995). The paper's rule lets an instance whose
-          value lies above its neighbours' rise past the target. The price: every
-          neighbour, whatever its action, is pulled toward the row's target even when the
-          prediction is already right, which should flatten the values over nearby actions
-          where backups concentrate on few actions (not checked directly). Measured on
-          CC-B at 10 backups per step
-          (8 seeds, limit 25 trials): lookahead, which backs up its own trajectory's
-          actions, reached a score of 0.9 on 0 seeds against 6 with ``"sum"``; ps and
-          dyna, whose candidates spread over the actions, were unchanged within the noise
-          (median 11 vs 13 and 6.5 vs 7.5 trials).
+    Attributes
+    ----------
+    config : MemoryConfig
+        The settings; each field is also an attribute of the memory (``memory.tau``).
 
     Notes
     -----
-    Paper §2; DESIGN.md "The linear-smoother view" and "The instance memory"; DOMAINS.md §6.1
-    and §8.9 (the defaults).
+    Paper §2; ``docs/design.md §3``. What ``batch_update="averager"`` costs, measured on
+    CC-B at 10 backups per step (8 seeds, limit 25 trials): lookahead, which backs up its
+    own trajectory's actions, reached a score of 0.9 on 0 seeds against 6 with ``"sum"``;
+    ps and dyna were unchanged within the noise.
     """
 
     batch_update = "sum"  # what a memory pickled before the option existed did
 
     def __init__(
         self, obs_low: ArrayLike, obs_high: ArrayLike, act_low: ArrayLike, act_high: ArrayLike,
-        *, smoother: str = "kr", kernel: str = "gaussian", tau: float = 0.1, k: int = 20,
-        radius: float = 3.0, alpha: float = 0.8, epsilon: float = 0.02,
-        min_distance: float = 0.5, q0: float = 0.0, ridge: float = 1e-3,
-        max_instances: int | None = None, n_grid: int = 21,
-        grad_steps: int = DEFAULT_GRAD_STEPS, prior_weight: float = 0.0, n_extra: int = 5,
-        rng: np.random.Generator | int | None = None, batch_update: str = "sum",
+        config: MemoryConfig | None = None, *, rng: np.random.Generator | int | None = None,
+        **settings: Any,
     ) -> None:
+        self.config = check_config(MemoryConfig, config, "memory", **settings)
         self._obs_scaler = UnitBoxScaler(obs_low, obs_high)
         self._act_scaler = UnitBoxScaler(act_low, act_high)
         self.obs_dim, self.act_dim = self._obs_scaler.dim, self._act_scaler.dim
         self.dim = self.obs_dim + self.act_dim
-        self.smoother = check_choice(smoother, "smoother", SMOOTHERS)
-        self.kernel = check_choice(kernel, "kernel", tuple(KERNELS))
-        self.tau = check_positive(tau, "tau")
-        self.k = check_int(k, "k", low=1)
-        self.radius = check_positive(radius, "radius")
-        self.alpha = check_positive(alpha, "alpha", allow_zero=True)
-        self.epsilon = check_positive(epsilon, "epsilon", allow_zero=True)
-        self.min_distance = check_real(min_distance, "min_distance", low=0.0, high=self.radius)
-        self.q0 = check_real(q0, "q0")
-        self.ridge = check_positive(ridge, "ridge", allow_zero=True)
-        self.max_instances = check_int(max_instances, "max_instances", low=1, allow_none=True)
-        self.n_grid = check_int(n_grid, "n_grid", low=2)
-        self.grad_steps = check_int(grad_steps, "grad_steps", low=0)
-        self.n_extra = check_int(n_extra, "n_extra", low=0)
-        self.prior_weight = check_positive(prior_weight, "prior_weight", allow_zero=True)
-        self.batch_update = learning.check_batch_update(batch_update, smoother)
+        # the settings as attributes, as the memory's modules read them (read-only mirrors)
+        c = self.config
+        self.smoother, self.kernel, self.tau, self.k = c.smoother, c.kernel, c.tau, c.k
+        self.radius, self.alpha, self.epsilon = c.radius, c.alpha, c.epsilon
+        self.min_distance, self.q0, self.ridge = c.min_distance, c.q0, c.ridge
+        self.max_instances, self.n_grid, self.grad_steps = c.max_instances, c.n_grid, c.grad_steps
+        self.prior_weight, self.n_extra, self.batch_update = c.prior_weight, c.n_extra, \
+            c.batch_update
         self.rng = np.random.default_rng(rng)
         self._r2 = (self.radius * self.tau) ** 2
         self._min_d2 = (self.min_distance * self.tau) ** 2
-        self._kfn = get_kernel(kernel, squared=True)
+        self._kfn = get_kernel(self.kernel, squared=True)
         self._neg_inv_tau2 = -1.0 / self.tau**2
-        self._kr_gaussian = smoother == "kr" and kernel == "gaussian" and self.prior_weight == 0
+        self._kr_gaussian = (self.smoother == "kr" and self.kernel == "gaussian"
+                             and self.prior_weight == 0)
         # KR coefficients of every neighbour (within the radius) are positive: no underflow
-        self._positive_weights = smoother == "kr" and (
-            (kernel == "gaussian" and self.radius**2 < 700)
-            or (kernel == "exponential" and self.radius < 700))
+        self._positive_weights = self.smoother == "kr" and (
+            (self.kernel == "gaussian" and self.radius**2 < 700)
+            or (self.kernel == "exponential" and self.radius < 700))
         grid = candidate_grid(self._act_scaler.low, self._act_scaler.high, self.n_grid, self.rng)
         centre = 0.5 * (self._act_scaler.low + self._act_scaler.high)
         # centre first: where Q is flat (an empty neighbourhood) the search returns the centre
@@ -425,10 +365,6 @@ class InstanceQ:
                                  explore_fn)
 
     # -- persistence --------------------------------------------------------------------
-
-    def config(self) -> dict[str, Any]:
-        """Constructor arguments (bounds included) that rebuild an empty twin."""
-        return persistence.config(self)
 
     def state_dict(self) -> dict[str, Any]:
         """``{"config": ..., "points": (n, dim) scaled ψ, "values": (n,)}`` (copies)."""

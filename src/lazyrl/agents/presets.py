@@ -1,0 +1,103 @@
+"""The built-in agents and named presets (``lazyrl list`` shows each with its settings).
+
+A preset is a learning agent with settings applied (:class:`~lazyrl.agents.registry.AgentSpec`):
+``ps-100`` is ``ps`` with Figure 3's large budget, ``ps-paper`` the paper's own choices. The
+experiments use these names, so a run's ``config.json`` says which preset each agent was and
+``lazyrl list`` what that preset is. Every preset's settings are on top of the class's
+defaults (those of :mod:`lazyrl.agents.settings`), not of another preset's, so changing what
+``ps`` means changes no experiment. Why each preset is what it is: ``docs/results/README.md``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from lazyrl.agents.registry import register_agent
+
+__all__ = ["EQUAL_BACKUPS", "EQUAL_TIME", "LARGE_BUDGET", "PAPER", "PS_LARGE",
+           "register_builtins"]
+
+_INSTANCE = "lazyrl.agents.instance_sarsa:InstanceSarsa"
+_MODEL_BASED = "lazyrl.agents.model_based:ModelBasedAgent"
+_PLANNERS = {"ps": "prioritized", "dyna": "random", "lookahead": "lookahead"}
+_WHAT = {"ps": "continuous prioritized sweeping", "dyna": "random (Dyna) planning backups",
+         "lookahead": "N-step lookahead backups"}
+
+PLANNING_ROUNDS: dict[str, Any] = {"batch_backups": 10, "plan_alpha": 0.3}
+"""Backups in rounds of 10 (one batched call each) with a TD step of 0.3 for simulated
+backups (at the real step's α = 0.8, 100 backups per step let the stored values diverge)."""
+EQUAL_BACKUPS: dict[str, Any] = {"backups_per_step": 10, **PLANNING_ROUNDS}
+"""Figure 3's equal-budget comparison: 10 backups per real step (``*-10``)."""
+EQUAL_TIME: dict[str, Any] = {"backups_per_step": None, "ms_per_step": 3.0, **PLANNING_ROUNDS}
+"""Figure 3's equal-time comparison: 3 ms of planning per real step (``*-3ms``), about what
+ps spends on 10 backups there; not bit-reproducible."""
+LARGE_BUDGET: dict[str, Any] = {
+    "backups_per_step": 100, "max_backups_per_step": 400, "plan_tolerance": 0.1,
+    "batch_backups": 20, "plan_alpha": 0.3, "next_action": "best-of",
+    "batch_update": "averager",
+}
+"""``dyna-100``: 100 backups per real step, growing to 400 while a round still changes a
+stored value by 0.1, in rounds of 20, the best-of next action and the averager combination
+of a round's backups."""
+PS_LARGE: dict[str, Any] = {**LARGE_BUDGET, "fallback": False}
+"""``ps-100``: :data:`LARGE_BUDGET` without the random fallback once the queue is empty."""
+PAPER: dict[str, Any] = {
+    "kernel": "exponential", "predecessors": "mcmc", "next_action": "cheap", "verify": 1,
+    "batch_backups": 1, "fallback": False, "backups_per_step": 10,
+}
+"""``ps-paper``: the choices paper §2 and §4 make — the exponential kernel ``exp(−d/τ)``,
+MCMC (random-walk Metropolis) predecessors, the neighbour-weighted next action â, the
+highest-priority candidate backed up one at a time and nothing when the queue is empty — with
+lazyrl's defaults where the paper gives none."""
+
+
+def _register_references() -> None:
+    register_agent("random", "lazyrl.agents.reference:RandomAgent",
+                   "uniform random actions (any Box env)", learns=False)
+    register_agent("lqr", "lazyrl.agents.reference:LQRAgent",
+                   "LQR reference: cart-centering, cart-pole (about upright), lane following "
+                   "(plus curvature feed-forward)", learns=False)
+    register_agent("idm", "lazyrl.agents.reference:IDMAgent",
+                   "Intelligent Driver Model reference for tailgating", learns=False)
+    register_agent("time-gap", "lazyrl.agents.reference:TimeGapAgent",
+                   "constant-time-gap ACC law reference for tailgating", learns=False)
+
+
+def _register_learners() -> None:
+    register_agent("kr-q", _INSTANCE,
+                   "instance-based SARSA, kernel-regression Q-function (paper §2)",
+                   defaults={"smoother": "kr"}, fixed=("smoother",))
+    register_agent("lwr-q", _INSTANCE,
+                   "instance-based SARSA, locally-weighted-regression Q-function (paper §2)",
+                   defaults={"smoother": "lwr"}, fixed=("smoother",))
+    register_agent("nn-q", "lazyrl.agents.neural_q:NeuralQ",
+                   "SARSA with a one-hidden-layer tanh network, the Figure 1 baseline (§2)")
+    for name, planner in _PLANNERS.items():
+        fixed = ("planner",)
+        register_agent(name, _MODEL_BASED,
+                       f"model-based SARSA with a DPN model and {_WHAT[name]} (paper §4)",
+                       defaults={"planner": planner}, fixed=fixed)
+        register_agent(f"{name}-10", _MODEL_BASED,
+                       f"{name} at Figure 3's equal budget: 10 backups per step in one round",
+                       defaults={"planner": planner, **EQUAL_BACKUPS}, fixed=fixed)
+    for name in ("ps", "dyna"):
+        planner = _PLANNERS[name]
+        register_agent(f"{name}-3ms", _MODEL_BASED,
+                       f"{name} at Figure 3's equal time: 3 ms of planning per step",
+                       defaults={"planner": planner, **EQUAL_TIME}, fixed=("planner",))
+    register_agent("ps-100", _MODEL_BASED,
+                   "ps with Figure 3's large budget: 100-400 backups per step, no fallback",
+                   defaults={"planner": "prioritized", **PS_LARGE}, fixed=("planner",))
+    register_agent("dyna-100", _MODEL_BASED,
+                   "dyna with Figure 3's large budget: 100-400 backups per step",
+                   defaults={"planner": "random", **LARGE_BUDGET}, fixed=("planner",))
+    register_agent("ps-paper", _MODEL_BASED,
+                   "ps with the paper's own choices (exponential kernel, MCMC predecessors, "
+                   "one backup at a time)",
+                   defaults={"planner": "prioritized", **PAPER}, fixed=("planner",))
+
+
+def register_builtins() -> None:
+    """Register lazyrl's agents and presets (done once, when the registry is imported)."""
+    _register_references()
+    _register_learners()
