@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 import warnings
 from collections.abc import Sequence
 from typing import NoReturn, TextIO
@@ -113,9 +114,14 @@ def _cmd_list() -> int:
     print("envs:")
     for env_id in lazyrl.ENV_IDS:
         print(f"  {env_id:30s} {_ENV_SUMMARIES.get(env_id, '')}")
-    print("agents:")
+    print("agents (a preset's settings on the next line; override any with make_agent):")
     for name in lazyrl.list_agents():
-        print(f"  {name:30s} {agent_spec(name).summary}")
+        spec = agent_spec(name)
+        print(f"  {name:30s} {spec.summary}")
+        if spec.defaults:
+            settings = ", ".join(f"{k}={v!r}" for k, v in spec.defaults.items())
+            print(textwrap.fill(settings, width=100, initial_indent=" " * 35,
+                                subsequent_indent=" " * 35))
     print("experiments:")
     paper = set(paper_experiments())
     for name in list_experiments():

@@ -126,7 +126,7 @@ def test_a_users_agent_class_saves_once_registered(tmp_path):
     assert not (tmp_path / "agent.ckpt").exists()
     register_checkpoint_class(_CountingAgent)
     register_agent("test-counting", _CountingAgent, "test agent")
-    _CountingAgent.checkpoint_name = "test-counting"
+    _CountingAgent.agent_name = "test-counting"
     try:
         path = agent.save(tmp_path / "agent.ckpt")
         loaded = _CountingAgent.load(path)
@@ -135,7 +135,7 @@ def test_a_users_agent_class_saves_once_registered(tmp_path):
         with pytest.raises(ValueError, match="not a RandomAgent"):
             RandomAgent.load(path)
     finally:
-        del _CountingAgent.checkpoint_name
+        _CountingAgent.agent_name = None
 
 
 def test_make_agent_errors_name_the_problem():

@@ -252,7 +252,7 @@ def test_ps_with_a_growing_budget_scores_0_9_within_two_trials() -> None:
     """The issue's sample-efficiency target on CC-B with the fig3 ``ps-100`` settings: 100
     backups per real step growing to 400 while values change by 0.1, rounds of 20, the
     best-of next action, no random fallback (median over three seeds)."""
-    from lazyrl.experiments.figure3 import PS_LARGE
+    from lazyrl.agents.presets import PS_LARGE
 
     ps = [_trials_to("ps", s, 6, **PS_LARGE) for s in range(3)]
     assert np.median(ps) <= 2, ps

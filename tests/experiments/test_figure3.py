@@ -32,17 +32,28 @@ def test_median_scores_take_the_median_over_seeds_of_evaluated_trials_only():
     assert got == {2: 0.97, 3: 0.55}  # seed 2 has no score at 3; nobody was evaluated at 4
 
 
+def _settings(a):
+    """An experiment agent's settings: its preset's, then its own."""
+    from lazyrl.agents import agent_spec
+
+    return {**agent_spec(a.agent).defaults, **a.params}
+
+
 def test_configs():
     fig3 = get_experiment("fig3-prioritized-sweeping")
     labels = [a.label for a in fig3.agents]
     assert labels[:4] == ["kr-q", "ps", "dyna", "lookahead"] and "ps-100" in labels
-    timed = [a for a in fig3.agents if "ms_per_step" in a.params]
-    assert {a.agent for a in timed} == {"ps", "dyna"}
-    assert len({a.params["ms_per_step"] for a in timed}) == 1
+    timed = [a for a in fig3.agents if "ms_per_step" in _settings(a)]
+    assert {_settings(a)["planner"] for a in timed} == {"prioritized", "random"}
+    assert len({_settings(a)["ms_per_step"] for a in timed}) == 1
+    equal = [_settings(a) for a in fig3.agents if a.label in ("ps", "dyna", "lookahead")]
+    assert {s["backups_per_step"] for s in equal} == {10}
     assert fig3.seeds == 10 and fig3.trials == 100 and fig3.eval_first == 20
-    large = {a.label: a.params for a in fig3.agents if a.label in ("ps-100", "dyna-100")}
+    large = {a.label: _settings(a) for a in fig3.agents if a.label in ("ps-100", "dyna-100")}
     assert large["ps-100"]["fallback"] is False and "fallback" not in large["dyna-100"]
-    assert {k: v for k, v in large["ps-100"].items() if k != "fallback"} == large["dyna-100"]
+    drop = ("fallback", "planner")
+    assert ({k: v for k, v in large["ps-100"].items() if k not in drop}
+            == {k: v for k, v in large["dyna-100"].items() if k not in drop})
     domains = get_experiment("domains")
     assert {e.label: e.trials for e in domains.envs} == {
         "CartPole-v0": 100,

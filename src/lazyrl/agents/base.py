@@ -18,7 +18,7 @@ import abc
 import os
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -72,6 +72,33 @@ class BaseAgent(abc.ABC):
         self.rng = np.random.default_rng(agent_stream)
         self.history_: list[TrialStats] = []
         self._seeded_envs: set[int] = set()
+
+    agent_name: ClassVar[str | None] = None
+    """The registered name (:func:`lazyrl.list_agents`) of this class's agents, where the
+    class alone decides it."""
+
+    @property
+    def checkpoint_name(self) -> str:
+        """The registered name a checkpoint records (``docs/checkpoints.md``): the name
+        :func:`~lazyrl.agents.make_agent` made the agent by (a preset such as ``ps-100``),
+        else the name its class and settings make it (``kr-q`` or ``lwr-q`` by the smoother,
+        ``ps``/``dyna``/``lookahead`` by the planner). A user's agent class sets
+        :attr:`agent_name`.
+
+        Raises
+        ------
+        TypeError
+            For an agent whose name cannot be told.
+        """
+        made = getattr(self, "make_name_", None)
+        name = made if isinstance(made, str) else self._registered_name()
+        if name is None:
+            raise TypeError(f"cannot tell the registered name of a {type(self).__qualname__}: "
+                            "give its class an agent_name")
+        return name
+
+    def _registered_name(self) -> str | None:
+        return self.agent_name
 
     # -- public API -------------------------------------------------------------
 

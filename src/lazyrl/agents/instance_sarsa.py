@@ -111,3 +111,6 @@ class InstanceSarsa(SarsaAgent):
                          obs_bounds=obs_bounds)
         self.memory = instance_memory(self, configs["memory"])
         self.learner = InstanceLearner(self.memory)
+
+    def _registered_name(self) -> str:
+        return f"{self.memory.smoother}-q"

@@ -119,6 +119,10 @@ class ModelBasedAgent(SarsaAgent):
         self.n_backups_ = 0
         self._reset_model_counters()
 
+    def _registered_name(self) -> str:
+        return {"prioritized": "ps", "random": "dyna", "lookahead": "lookahead"}[
+            self.planning.kind]
+
     @property
     def planner_name(self) -> str:
         """The planner: ``"prioritized"``, ``"random"`` or ``"lookahead"``."""

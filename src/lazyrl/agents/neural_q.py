@@ -265,6 +265,7 @@ class NeuralQ(SarsaAgent):
     ``docs/results/README.md`` ("nn-q").
     """
 
+    agent_name = "nn-q"
     COMPONENTS: ClassVar[tuple[str, ...]] = ("network", "exploration")
     """The settings components it takes (:mod:`lazyrl.agents.settings`)."""
     TOP: ClassVar[tuple[str, ...]] = ("gamma", "obs_bounds")

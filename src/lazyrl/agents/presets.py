@@ -98,6 +98,7 @@ def _register_learners() -> None:
 
 
 def register_builtins() -> None:
-    """Register lazyrl's agents and presets (done once, when the registry is imported)."""
+    """Register lazyrl's agents and presets (done once, when :mod:`lazyrl.agents` is
+    imported)."""
     _register_references()
     _register_learners()

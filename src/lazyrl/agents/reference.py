@@ -52,6 +52,8 @@ class RandomAgent(ReferenceAgent):
         Seeds the action stream.
     """
 
+    agent_name = "random"
+
     def __init__(self, env: gym.Env, seed: int | None = None) -> None:
         super().__init__(env, seed)
         if not (np.all(np.isfinite(self.action_low)) and np.all(np.isfinite(self.action_high))):
@@ -146,6 +148,7 @@ def lqr_controller(env: gym.Env, gamma: float = 1.0) -> Law:
 class LQRAgent(ControllerAgent):
     """The ``lqr`` reference: the LQR law of the env's domain (:func:`lqr_controller`)."""
 
+    agent_name = "lqr"
     controller = staticmethod(lqr_controller)
 
 
@@ -153,6 +156,7 @@ class IDMAgent(ControllerAgent):
     """The ``idm`` reference for tailgating: the Intelligent Driver Model
     (:func:`lazyrl.envs.tailgating.idm_controller`)."""
 
+    agent_name = "idm"
     controller = staticmethod(tailgating.idm_controller)
 
 
@@ -160,6 +164,7 @@ class TimeGapAgent(ControllerAgent):
     """The ``time-gap`` reference for tailgating: the constant-time-gap ACC law
     (:func:`lazyrl.envs.tailgating.time_gap_controller`)."""
 
+    agent_name = "time-gap"
     controller = staticmethod(tailgating.time_gap_controller)
 
 

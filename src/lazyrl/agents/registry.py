@@ -180,12 +180,3 @@ def _check_signature(name: str, factory: Callable[..., Any], params: Mapping[str
             f"agent {name!r} has no parameter(s) {unknown}; it takes: "
             f"{', '.join(accepted) or '(none)'}"
         )
-
-
-def _register_builtins() -> None:
-    from lazyrl.agents.presets import register_builtins
-
-    register_builtins()
-
-
-_register_builtins()

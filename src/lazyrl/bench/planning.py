@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from lazyrl.agents import make_agent
-from lazyrl.experiments.figure3 import LARGE_BUDGET, PS_LARGE
+from lazyrl.agents.presets import LARGE_BUDGET, PS_LARGE
 
 N_INSTANCES = 10_000
 TARGET_STEP_MS = 1.0

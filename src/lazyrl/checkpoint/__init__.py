@@ -48,46 +48,19 @@ FORMAT = "lazyrl-checkpoint"
 FORMAT_VERSION = 2
 """The version this lazyrl writes and reads (1 was the pickle of lazyrl 0.1)."""
 
-_PLANNER_AGENTS = {"prioritized": "ps", "random": "dyna", "lookahead": "lookahead"}
-_REFERENCE_AGENTS = {
-    "lazyrl.agents.reference:RandomAgent": "random",
-    "lazyrl.agents.reference:LQRAgent": "lqr",
-    "lazyrl.agents.reference:IDMAgent": "idm",
-    "lazyrl.agents.reference:TimeGapAgent": "time-gap",
-    "lazyrl.agents.neural_q:NeuralQ": "nn-q",
-}
-
-
 def agent_name(agent: Any) -> str:
-    """The registered name (:func:`lazyrl.list_agents`) of the agent ``agent`` is.
-
-    The name :func:`~lazyrl.agents.make_agent` made it by (a preset such as ``ps-100``);
-    for an agent built from its class, the planner decides among ``ps``/``dyna``/``lookahead``
-    and the smoother between ``kr-q``/``lwr-q``; a user's agent class names itself with a
-    ``checkpoint_name`` attribute.
+    """The registered name (:func:`lazyrl.list_agents`) a checkpoint of ``agent`` records:
+    its ``checkpoint_name`` (:attr:`lazyrl.agents.BaseAgent.checkpoint_name`).
 
     Raises
     ------
     TypeError
-        For an agent whose name cannot be told.
+        For an object that is not a lazyrl agent, or one whose name cannot be told.
     """
-    own = getattr(agent, "checkpoint_name", None)
-    if isinstance(own, str):
-        return own
-    made = getattr(agent, "make_name_", None)  # the name make_agent made it by (a preset)
-    if isinstance(made, str):
-        return made
-    from lazyrl.agents.instance_sarsa import InstanceSarsa
-    from lazyrl.agents.model_based import ModelBasedAgent
-
-    if isinstance(agent, ModelBasedAgent):
-        return _PLANNER_AGENTS[agent.planner_name]
-    if isinstance(agent, InstanceSarsa):
-        return f"{agent.memory.smoother}-q"
-    name = _REFERENCE_AGENTS.get(class_name(type(agent)))
-    if name is None:
-        raise TypeError(f"cannot tell the registered name of a {type(agent).__qualname__}: "
-                        "give its class a checkpoint_name attribute")
+    name = getattr(agent, "checkpoint_name", None)
+    if not isinstance(name, str):
+        raise TypeError(f"cannot save a {type(agent).__qualname__}: it is not a lazyrl agent "
+                        "(no checkpoint_name)")
     return name
 
 
@@ -171,7 +144,6 @@ def load_agent(path: str | os.PathLike[str]) -> Any:
         message says how to convert it), damaged or edited bytes, another format version,
         an unknown agent name, or a state that does not make a consistent agent.
     """
-    from lazyrl.agents.base import BaseAgent
     from lazyrl.agents.registry import agent_spec
     from lazyrl.checkpoint.verify import check_agent
 
@@ -184,7 +156,7 @@ def load_agent(path: str | os.PathLike[str]) -> Any:
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
     cls = class_table().get(cls_name) if isinstance(cls_name, str) else None
-    if cls is None or not issubclass(cls, BaseAgent):
+    if cls is None or not hasattr(cls, "checkpoint_name"):
         raise ValueError(f"{path}: {cls_name!r} is not an agent class lazyrl loads")
     try:
         agent = decode(document["state"], arrays)

@@ -86,8 +86,6 @@ def read_pickle_checkpoint(path: Path) -> Any:
         Naming the file, when the pickle names a global outside the tables, is not a lazyrl
         0.1 checkpoint, or is damaged.
     """
-    from lazyrl.agents.base import BaseAgent
-
     try:
         with path.open("rb") as fh:
             payload = _RestrictedUnpickler(fh).load()
@@ -101,6 +99,6 @@ def read_pickle_checkpoint(path: Path) -> Any:
         raise ValueError(f"{path} has pickle checkpoint version {payload.get('version')!r}; "
                          f"only version {_OLD_VERSION} is converted")
     agent = payload.get("agent")
-    if not isinstance(agent, BaseAgent):
+    if not hasattr(agent, "checkpoint_name"):
         raise ValueError(f"{path} holds a {type(agent).__qualname__}, not an agent")
     return agent

@@ -1,4 +1,4 @@
-"""Cart-centering, the double integrator, and its LQR reference (docs/domains.md §1, §5, §8.2).
+"""Cart-centering, the double integrator, and its LQR reference (docs/domains.md §2).
 
 * :mod:`~lazyrl.envs.cart_centering.dynamics` — the true dynamics as pure functions
   (:func:`transition`, :func:`reward`, :func:`terminal`, :func:`in_world`,
@@ -11,7 +11,6 @@
 
 from __future__ import annotations
 
-from lazyrl.envs._moved import moved_agents
 from lazyrl.envs.cart_centering.control import lqr_controller
 from lazyrl.envs.cart_centering.dynamics import (
     in_world,
@@ -21,8 +20,6 @@ from lazyrl.envs.cart_centering.dynamics import (
     zoh_matrices,
 )
 from lazyrl.envs.cart_centering.env import CartCenteringEnv, CartCenteringSmallEnv
-
-__getattr__ = moved_agents(__name__, {"CartCenteringLQR": "LQRAgent"})
 
 __all__ = [
     "CartCenteringEnv",

@@ -1,5 +1,5 @@
 """Tailgating: follow a lead car as fast as possible without tailgating, and its reference
-laws (docs/domains.md §4.2, §8.7, §8.17).
+laws (docs/domains.md §5).
 
 * :mod:`~lazyrl.envs.tailgating.dynamics` — the two-car kinematics as pure functions
   (:func:`transition`, :func:`reward`, :func:`terminal`, :func:`safe_distance`,
@@ -13,7 +13,6 @@ laws (docs/domains.md §4.2, §8.7, §8.17).
 
 from __future__ import annotations
 
-from lazyrl.envs._moved import moved_agents
 from lazyrl.envs.tailgating.control import (
     IDMLaw,
     TimeGapLaw,
@@ -29,10 +28,6 @@ from lazyrl.envs.tailgating.dynamics import (
     transition,
 )
 from lazyrl.envs.tailgating.env import TailgatingEnv
-
-__getattr__ = moved_agents(
-    __name__, {"IDMController": "IDMAgent", "TimeGapController": "TimeGapAgent"}
-)
 
 __all__ = [
     "IDMLaw",
