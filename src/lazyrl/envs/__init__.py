@@ -1,7 +1,7 @@
-"""The paper's four domains (five environments) as Gymnasium environments (§5).
+"""The paper's four domains (five environments) as Gymnasium environments (paper §5).
 
 Importing :mod:`lazyrl` registers them under the ``lazyrl/`` namespace; time limits go
-through ``register(max_episode_steps=...)`` (docs/domains.md §8.1), so a variant with another
+through ``register(max_episode_steps=...)`` (docs/domains.md §1.1), so a variant with another
 horizon passes ``max_episode_steps`` to :func:`gymnasium.make`.
 
 Each domain is a package — ``cart_centering``, ``cart_pole``, ``lane_following``,

@@ -1,10 +1,10 @@
-"""The common frame of lazyrl's environments (docs/domains.md §8.0, §8.8, §8.16).
+"""The common frame of lazyrl's environments (docs/domains.md §1.2–§1.5).
 
 Every domain env subclasses :class:`LazyEnv`, which fixes the conventions the
 agents, the DPN structures and the runner rely on:
 
 * ``state_names`` / ``action_names`` name the observation and action coordinates
-  (the DPN structures refer to them, docs/design.md "The DPN model");
+  (the DPN structures refer to them, docs/design.md §4.1);
 * ``scale_bounds`` is a finite ``(low, high)`` box over the observation used to scale
   ψ into the unit box (the observation space itself is wider than the world);
 * ``events`` lists the domain events reported as booleans in ``info`` every step
@@ -43,7 +43,7 @@ class LazyEnv(gym.Env[np.ndarray, np.ndarray]):
     """Domain events reported in ``info`` (as booleans) on every step."""
     failure_events: ClassVar[tuple[str, ...]] = ()
     """The events that end the episode in failure (``terminated=True``); a time-limit
-    truncation is never one (docs/domains.md §8.0)."""
+    truncation is never one (docs/domains.md §1.5)."""
 
     action_space: gym.spaces.Box
     observation_space: gym.spaces.Box
@@ -56,7 +56,7 @@ class LazyEnv(gym.Env[np.ndarray, np.ndarray]):
 
     @property
     def scale_bounds(self) -> tuple[FloatArray, FloatArray]:
-        """Finite ``(low, high)`` over the observation used to scale ψ (docs/design.md).
+        """Finite ``(low, high)`` over the observation used to scale ψ (docs/design.md §3.1).
 
         The world's bounds, or a typical range for unbounded variables such as
         velocities; a copy, so callers cannot change the env's own.

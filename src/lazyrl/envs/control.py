@@ -1,4 +1,4 @@
-"""Shared pieces of the domains' reference control laws (docs/domains.md §5).
+"""Shared pieces of the domains' reference control laws (docs/domains.md §2.8, §3.5, §4.7, §5.7).
 
 The laws know nothing of agents: each is a plain callable ``law(obs) -> action`` (the
 action before it is clipped into the env's box), built by a domain's ``*_controller``
@@ -29,12 +29,12 @@ _Env = TypeVar("_Env", bound=gym.Env)
 def discrete_lqr(
     A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, gamma: float = 1.0
 ) -> tuple[FloatArray, FloatArray]:
-    """Discounted discrete-time LQR gain and cost matrix (docs/domains.md §5).
+    """Discounted discrete-time LQR gain and cost matrix (docs/domains.md §2.8).
 
     The discounted Riccati equation
     ``P = Q + γAᵀPA − γ²AᵀPB (R + γBᵀPB)⁻¹ BᵀPA`` is the undiscounted one of the scaled
     system ``√γ·A``, ``√γ·B``, so it is solved with
-    :func:`scipy.linalg.solve_discrete_are` on those (the √γ scaling of docs/domains.md §5).
+    :func:`scipy.linalg.solve_discrete_are` on those (the √γ scaling of docs/domains.md §2.8).
 
     .. math:: K = \\gamma (R + \\gamma B^\\top P B)^{-1} B^\\top P A,\\qquad u = -Kx
 

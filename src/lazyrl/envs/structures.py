@@ -1,7 +1,7 @@
 """The expert DPN structures of the five domains, and :func:`structure_for` (paper §3.1, §5).
 
-Each builder writes the structure an expert would supply for its domain (docs/domains.md §1.5,
-§2.3, §3.2, §4.2, §8.3): the features under which every node is linear in its
+Each builder writes the structure an expert would supply for its domain (docs/domains.md §1.8,
+§2.7, §3.4, §4.6, §5.6): the features under which every node is linear in its
 coefficients — exactly, or up to the domain's process noise and hidden variables. Only the
 features are given; the coefficients (which hold Δt, masses, speeds) are learned. Where a
 feature itself needs a constant (cart-pole's ``1/d(θ)``, tailgating's safe distance and
@@ -29,7 +29,7 @@ def _num(value: float) -> str:
 
 
 def cart_centering_structure(name: str = "lazyrl/CartCentering-v0") -> Structure:
-    """The paper's Figure 2 DPN for cart-centering (§5; docs/domains.md §1.5, §8.3).
+    """The paper's Figure 2 DPN for cart-centering (paper §5; docs/domains.md §2.7).
 
     ``next_x`` on {x, v, a} (true: 1, Δt, ½Δt²), ``next_v`` on {v, a} (1, Δt); the paper's
     inWorld as the Bernoulli ``terminated = 1 − inWorld'`` on {next_x², next_v²} (a
@@ -52,7 +52,7 @@ def cart_centering_structure(name: str = "lazyrl/CartCentering-v0") -> Structure
 def cart_pole_structure(
     masscart: float = 1.0, masspole: float = 0.1, name: str = "lazyrl/CartPole-v0"
 ) -> Structure:
-    """Cart-pole with the exact ``1/d(θ)`` features of docs/domains.md §2.3.
+    """Cart-pole with the exact ``1/d(θ)`` features of docs/domains.md §3.4.
 
     With ``M = m_c + m_p`` and ``d(θ) = 4/3 − (m_p/M)·cos²θ`` one Euler step is linear in
 
@@ -94,7 +94,7 @@ def cart_pole_structure(
 def lane_following_structure(
     steering_lag: bool = False, name: str = "lazyrl/LaneFollowing-v0"
 ) -> Structure:
-    """Lane following in Frenet coordinates (docs/domains.md §3.2, §8.6).
+    """Lane following in Frenet coordinates (docs/domains.md §4.6).
 
     ``next_e_y`` on {e_y, sin e_ψ} (1, vΔt); ``next_e_psi`` on {e_ψ, tan δ,
     κ·cos e_ψ/(1 − κ·e_y)} (1, vΔt/L, −vΔt) with δ = u, or the state δ with the steering
@@ -124,7 +124,7 @@ def tailgating_structure(
     dt: float = 0.1, v_max: float = 33.3, s0: float = 2.0, h_safe: float = 2.0,
     name: str = "lazyrl/Tailgating-v0",
 ) -> Structure:
-    """Car following (docs/domains.md §4.2, §8.7).
+    """Car following (docs/domains.md §5.6).
 
     With ``u = v + Δt·a`` (the ego speed before its clip to [0, v_max]):
     ``next_g`` on {g, Δv, a} (1, Δt, −½Δt²); ``next_v`` on {v, a, max(u − v_max, 0),
@@ -177,7 +177,7 @@ def _from_instance(env: gym.Env) -> Structure | None:
 
 def structure_for(env_or_id: gym.Env | str) -> Structure:
     """The DPN structure for an env: its expert structure, or the generic one
-    (docs/design.md "The DPN model"); the default structure of the model-based agents.
+    (docs/design.md §4.7); the default structure of the model-based agents.
 
     Parameters
     ----------

@@ -1,5 +1,5 @@
-"""Cart-centering's reference law: the LQR "optimal policy" of Figure 1 (docs/domains.md §5,
-§8.2)."""
+"""Cart-centering's reference law: the LQR "optimal policy" of Figure 1 (docs/domains.md
+§2.8)."""
 
 from __future__ import annotations
 
@@ -16,8 +16,8 @@ def lqr_controller(env: gym.Env, gamma: float = 1.0) -> LinearFeedback:
     """The LQR law ``a = −K·(x, v)`` of a cart-centering env (clip it to ``±a_max``).
 
     The gain solves the discrete Riccati equation of the exact ZOH model (docs/domains.md
-    §5) with ``Q = diag(1, 0)`` and ``R = 1``. The env's reward is this quadratic cost times
-    Δt (§8.2); a common factor on Q and R leaves K unchanged, so only the cost-to-go
+    §2.8) with ``Q = diag(1, 0)`` and ``R = 1``. The env's reward is this quadratic cost times
+    Δt (docs/domains.md §2.3); a common factor on Q and R leaves K unchanged, so only the cost-to-go
     scales: the law's ``cost_scale`` is Δt, and the undiscounted return from ``(x₀, v₀)``
     without clipping is ``−Δt·sᵀ P s``, e.g. ``−1.5177·x₀²`` on CC-A.
 
@@ -27,7 +27,7 @@ def lqr_controller(env: gym.Env, gamma: float = 1.0) -> LinearFeedback:
         A cart-centering env, possibly wrapped (its constants are read from
         ``env.unwrapped``).
     gamma : float
-        Discount in (0, 1]; 1 (the default) is the reference line of §8.4.
+        Discount in (0, 1]; 1 (the default) is the reference line of docs/domains.md §7.1.
 
     Returns
     -------

@@ -1,7 +1,8 @@
-"""The cart-centering dynamics as pure functions (docs/domains.md §1.2, §8.2).
+"""The cart-centering dynamics as pure functions (docs/domains.md §2.2, §2.3).
 
 The exact zero-order-hold discretisation of the double integrator: the next position is
-linear in {x, v, a} and the next velocity in {v, a} — the paper's DPN features (§1.5).
+linear in {x, v, a} and the next velocity in {v, a} — the paper's DPN features
+(docs/domains.md §2.7).
 These functions hold the true dynamics for the env, for tests and for the DPN structure.
 """
 
@@ -16,7 +17,7 @@ from lazyrl.types import FloatArray
 
 
 def zoh_matrices(dt: float) -> tuple[FloatArray, FloatArray]:
-    """Exact zero-order-hold discretisation of the double integrator (docs/domains.md §1.2).
+    """Exact zero-order-hold discretisation of the double integrator (docs/domains.md §2.2).
 
     The continuous system ``ẋ = v, v̇ = a`` is discretised through the matrix exponential
     of the augmented matrix ``[[A, B], [0, 0]]·Δt``.
@@ -42,7 +43,8 @@ def zoh_matrices(dt: float) -> tuple[FloatArray, FloatArray]:
 
 
 def transition(state: ArrayLike, action: ArrayLike, dt: float) -> FloatArray:
-    """One zero-order-hold step ``x' = x + Δt·v + ½Δt²·a``, ``v' = v + Δt·a`` (§8.2).
+    """One zero-order-hold step ``x' = x + Δt·v + ½Δt²·a``, ``v' = v + Δt·a``
+    (docs/domains.md §2.2).
 
     Parameters
     ----------
@@ -64,7 +66,7 @@ def transition(state: ArrayLike, action: ArrayLike, dt: float) -> FloatArray:
 
 
 def in_world(state: ArrayLike, bounds: ArrayLike) -> NDArray[np.bool_]:
-    """``inWorld = 1[|x| ≤ x_max and |v| ≤ v_max]``, bounds inclusive (docs/domains.md §1.2).
+    """``inWorld = 1[|x| ≤ x_max and |v| ≤ v_max]``, bounds inclusive (docs/domains.md §2.3).
 
     Parameters
     ----------
@@ -81,7 +83,7 @@ def in_world(state: ArrayLike, bounds: ArrayLike) -> NDArray[np.bool_]:
 
 
 def terminal(next_state: ArrayLike, bounds: ArrayLike) -> NDArray[np.bool_]:
-    """True where the successor has left the world (the only failure, §8.2).
+    """True where the successor has left the world (the only failure, docs/domains.md §2.3).
 
     Parameters
     ----------
@@ -104,7 +106,8 @@ def reward(
     dt: float,
     penalty: float,
 ) -> FloatArray:
-    """Running cost on the state before the step plus an additive exit penalty (§8.0, §8.2).
+    """Running cost on the state before the step plus an additive exit penalty
+    (docs/domains.md §1.4, §2.3).
 
     .. math:: r = -(x^2 + a^2)\\,\\Delta t - c\\,(1 - \\mathrm{inWorld}(s'))
 

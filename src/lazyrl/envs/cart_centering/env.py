@@ -1,5 +1,5 @@
-"""The cart-centering environments: Figure 1's small world and Figure 3's (docs/domains.md §1,
-§8.2).
+"""The cart-centering environments: Figure 1's small world and Figure 3's (docs/domains.md
+§2).
 
 A unit-mass cart on a frictionless track is pushed by a bounded acceleration and must be
 brought to rest at the origin. The paper's Figure 1 uses the small world
@@ -30,7 +30,7 @@ class CartCenteringEnv(LazyEnv):
     "Practical reinforcement learning in continuous domains", §5 (Figure 3): a unit-mass
     cart on a frictionless track, pushed by a bounded acceleration, must be brought to rest
     at the origin without leaving the world. This variant has the larger world and the
-    coarser time scale (docs/domains.md §1.4, §8.2); :class:`CartCenteringSmallEnv` is Figure 1's.
+    coarser time scale (docs/domains.md §2.5); :class:`CartCenteringSmallEnv` is Figure 1's.
 
     ## Observation Space
 
@@ -59,7 +59,7 @@ class CartCenteringEnv(LazyEnv):
 
     ``r = −(x² + a²)·Δt − 50·(1 − inWorld')`` with ``inWorld' = 1[|x'| ≤ p_max and
     |v'| ≤ v_max]`` (bounds inclusive): the running cost on the state and action *before*
-    the step plus an additive exit penalty (docs/domains.md §8.0, :func:`reward`).
+    the step plus an additive exit penalty (docs/domains.md §1.4, §2.3; :func:`reward`).
 
     ## Starting State
 
@@ -91,7 +91,7 @@ class CartCenteringEnv(LazyEnv):
 
     ## Version History
 
-    * v0: initial version (docs/domains.md §8.2).
+    * v0: initial version (docs/domains.md §2).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}  # noqa: RUF012
@@ -195,7 +195,7 @@ class CartCenteringSmallEnv(CartCenteringEnv):
 
     Forbes & Andre, "Practical reinforcement learning in continuous domains", §5, Figure 1
     (Q-learning with NN, KR and LWR against an LQR "optimal policy"); the double integrator
-    of Santamaria, Sutton & Ram (1998) with Santamaria's bounds (docs/domains.md §1.3, §8.2). The
+    of Santamaria, Sutton & Ram (1998) with Santamaria's bounds (docs/domains.md §2.4). The
     same physics as :class:`CartCenteringEnv`, with other constants.
 
     ## Observation Space
@@ -220,7 +220,7 @@ class CartCenteringSmallEnv(CartCenteringEnv):
 
     ## Reward
 
-    ``r = −(x² + a²)·Δt − 50·(1 − inWorld')``, bounds inclusive (§8.0, §8.2).
+    ``r = −(x² + a²)·Δt − 50·(1 − inWorld')``, bounds inclusive (docs/domains.md §1.4, §2.3).
 
     ## Starting State
 
@@ -236,7 +236,7 @@ class CartCenteringSmallEnv(CartCenteringEnv):
 
     As :class:`CartCenteringEnv` (``dt``, ``p_max``, ``v_max``, ``a_max``,
     ``exit_penalty``, ``start_p_max``, ``render_mode``), with the defaults above. The
-    Δt = 0.05 ablation of §8.2 is
+    Δt = 0.05 ablation of docs/domains.md §2.6 is
     ``gym.make("lazyrl/CartCenteringSmall-v0", dt=0.05, max_episode_steps=200)``.
 
     >>> import gymnasium as gym
@@ -250,7 +250,7 @@ class CartCenteringSmallEnv(CartCenteringEnv):
 
     ## Version History
 
-    * v0: initial version (docs/domains.md §8.2).
+    * v0: initial version (docs/domains.md §2).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}  # noqa: RUF012

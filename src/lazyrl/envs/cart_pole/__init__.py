@@ -1,5 +1,5 @@
-"""Cart-pole balancing with a continuous force, and its LQR reference (docs/domains.md §2,
-§8.5).
+"""Cart-pole balancing with a continuous force, and its LQR reference (docs/domains.md
+§3).
 
 * :mod:`~lazyrl.envs.cart_pole.dynamics` — the constants and the true dynamics as pure
   functions (:func:`transition`, :func:`reward`, :func:`running_cost`, :func:`terminal`)

@@ -1,4 +1,4 @@
-"""Cart-pole's reference law: LQR about the upright equilibrium (docs/domains.md §5, §8.5)."""
+"""Cart-pole's reference law: LQR about the upright equilibrium (docs/domains.md §3.5)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ def lqr_controller(env: gym.Env, gamma: float = 1.0) -> LinearFeedback:
 
     The model is :func:`~lazyrl.envs.cart_pole.dynamics.linearize` (the Jacobian of the
     Euler step at upright); the weights match the reward's quadratic terms
-    (docs/domains.md §8.5): ``Q = diag(0.01, 0.01, 1, 0.1)`` on ``(x, ẋ, θ, θ̇)`` and
+    (docs/domains.md §3.5): ``Q = diag(0.01, 0.01, 1, 0.1)`` on ``(x, ẋ, θ, θ̇)`` and
     ``R = 0.001 / force_max² = 10⁻⁵`` on F (read from the env's ``cost_weights``).
 
     Parameters

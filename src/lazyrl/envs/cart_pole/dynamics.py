@@ -1,9 +1,9 @@
-"""The cart-pole dynamics and constants as pure functions (docs/domains.md §2.1, §8.5).
+"""The cart-pole dynamics and constants as pure functions (docs/domains.md §3.1–§3.3).
 
 Gymnasium's frictionless cart-pole equations (correct without friction, Florian 2007),
 explicit Euler with τ = 0.02 s, one decision per Euler step, and a bounded continuous
 force. :func:`transition`, :func:`reward` and :func:`terminal` hold the true dynamics for
-the env, tests and the DPN structure (whose exact features are in docs/domains.md §2.3);
+the env, tests and the DPN structure (whose exact features are in docs/domains.md §3.4);
 :func:`linearize` is the model of the LQR reference.
 """
 
@@ -24,7 +24,7 @@ TAU = 0.02  # Euler step τ [s] = one decision
 FORCE_MAX = 10.0  # |F| ≤ 10 N, Gymnasium's force_mag
 X_THRESHOLD = 2.4  # |x| > 2.4 m fails
 THETA_THRESHOLD = 12 * 2 * math.pi / 360  # |θ| > 12° (0.2094 rad, Gymnasium's exact value) fails
-COST_WEIGHTS = (0.01, 0.01, 1.0, 0.1, 0.001)  # on x², ẋ², θ², θ̇², (F/F_max)² (docs/domains.md §8.5)
+COST_WEIGHTS = (0.01, 0.01, 1.0, 0.1, 0.001)  # on x², ẋ², θ², θ̇², (F/F_max)² (docs/domains.md §3.3)
 
 
 def transition(
@@ -37,7 +37,7 @@ def transition(
     masspole: float = MASSPOLE,
     length: float = LENGTH,
 ) -> FloatArray:
-    """One explicit-Euler step of Gymnasium's frictionless cart-pole (docs/domains.md §2.1).
+    """One explicit-Euler step of Gymnasium's frictionless cart-pole (docs/domains.md §3.1).
 
     .. math::
 
@@ -89,7 +89,7 @@ def terminal(
     theta_threshold: float = THETA_THRESHOLD,
 ) -> NDArray[np.bool_]:
     """True where the cart left the track (``|x| > x_threshold``) or the pole fell
-    (``|θ| > theta_threshold``), the two failures of §8.5.
+    (``|θ| > theta_threshold``), the two failures of docs/domains.md §3.3.
 
     Parameters
     ----------
@@ -132,7 +132,7 @@ def reward(
     theta_threshold: float = THETA_THRESHOLD,
     penalty: float = 100.0,
 ) -> FloatArray:
-    """Running cost plus an additive failure penalty (docs/domains.md §8.0, §8.5).
+    """Running cost plus an additive failure penalty (docs/domains.md §1.4, §3.3).
 
     .. math:: r = -(\\theta^2 + 0.1\\dot\\theta^2 + 0.01\\dot x^2 + 0.01 x^2
               + 0.001 (F/10)^2) - 100\\cdot\\mathrm{failure}(s')

@@ -1,4 +1,4 @@
-"""The cart-pole environment with a continuous force (docs/domains.md §2.2, §8.5).
+"""The cart-pole environment with a continuous force (docs/domains.md §3).
 
 Gymnasium's ``CartPole`` physics (:mod:`lazyrl.envs.cart_pole.dynamics`) with a bounded
 continuous force instead of Gymnasium's two fixed pushes.
@@ -26,7 +26,7 @@ class ContinuousCartPoleEnv(LazyEnv):
     The cart-pole domain of Forbes & Andre, "Practical reinforcement learning in
     continuous domains", §5 ("keep the pole vertical, with zero velocities"), built on
     Gymnasium's ``CartPole`` physics (Barto, Sutton & Anderson 1983; frictionless, hence the
-    correct equations per Florian 2007) with a continuous force (docs/domains.md §2.2, §8.5).
+    correct equations per Florian 2007) with a continuous force (docs/domains.md §3.1, §3.2).
 
     ## Observation Space
 
@@ -59,7 +59,7 @@ class ContinuousCartPoleEnv(LazyEnv):
 
     ``r = −(θ² + 0.1·θ̇² + 0.01·ẋ² + 0.01·x² + 0.001·(F/10)²) − 100·failure'``: the running
     cost on the state and force *before* the step plus an additive failure penalty
-    (§8.0, :func:`~.dynamics.reward`).
+    (docs/domains.md §1.4, §3.3; :func:`~.dynamics.reward`).
 
     ## Starting State
 
@@ -90,7 +90,7 @@ class ContinuousCartPoleEnv(LazyEnv):
 
     ## Version History
 
-    * v0: initial version (docs/domains.md §8.5).
+    * v0: initial version (docs/domains.md §3).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012

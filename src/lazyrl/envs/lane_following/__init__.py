@@ -1,5 +1,4 @@
-"""Lane following on a curved highway, and its LQR reference (docs/domains.md §3.2, §8.6,
-§8.17).
+"""Lane following on a curved highway, and its LQR reference (docs/domains.md §4).
 
 * :mod:`~lazyrl.envs.lane_following.dynamics` — the kinematic bicycle in road coordinates
   as pure functions (:func:`transition`, :func:`reward`, :func:`terminal`);

@@ -1,5 +1,5 @@
 """Lane following's reference law: LQR on the linearised error model plus curvature
-feed-forward (docs/domains.md §3.2, §8.6, §8.17)."""
+feed-forward (docs/domains.md §4.7)."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def lqr_gain(
     tau_delta: float | None = None,
     gamma: float = 1.0,
 ) -> FloatArray:
-    """Discrete LQR gain on the Euler-linearised error model (docs/domains.md §3.2, §8.17).
+    """Discrete LQR gain on the Euler-linearised error model (docs/domains.md §4.7).
 
     About the feed-forward steering δ_ff = atan(Lκ) (and κ ≈ 0 for the gain):
     ``e_y' = e_y + vΔt·e_ψ``, ``e_ψ' = e_ψ + (vΔt/L)·δ̃`` and, with the lag,
@@ -49,7 +49,7 @@ def lqr_gain(
 
 class LaneKeepingLaw:
     """``u = atan(L·κ) − K·(e_y, e_ψ[, δ − atan(L·κ)])``: feedback on the errors about the
-    curvature feed-forward (docs/domains.md §8.6); clip it to ``±u_max``.
+    curvature feed-forward (docs/domains.md §4.7); clip it to ``±u_max``.
 
     Parameters
     ----------
@@ -75,14 +75,15 @@ class LaneKeepingLaw:
 def lqr_controller(env: gym.Env, gamma: float = 1.0) -> LaneKeepingLaw:
     """The lane-following reference law of an env: :class:`LaneKeepingLaw` with the gain
     :func:`lqr_gain` of the env's constants (the steering state enters K when the env's lag
-    is on, §8.17).
+    is on, docs/domains.md §4.7).
 
     Parameters
     ----------
     env : gymnasium.Env
         A :class:`~lazyrl.envs.lane_following.env.LaneFollowingEnv`, possibly wrapped.
     gamma : float
-        Discount of the LQR objective; 1 (undiscounted) for the reference line (§8.4).
+        Discount of the LQR objective; 1 (undiscounted) for the reference line
+        (docs/domains.md §7.1).
 
     Raises
     ------

@@ -1,4 +1,4 @@
-"""The lane-following dynamics as pure functions (docs/domains.md §3.2, §8.6, §8.17).
+"""The lane-following dynamics as pure functions (docs/domains.md §4.3, §4.5).
 
 A kinematic bicycle at constant speed in road (Frenet) coordinates, explicit Euler; the
 env adds the process noise and the road (:mod:`lazyrl.envs.lane_following.road`).
@@ -22,7 +22,8 @@ def transition(
     L: float = 2.7,
     tau_delta: float | None = None,
 ) -> tuple[FloatArray, FloatArray]:
-    """One explicit-Euler step of the Frenet kinematic bicycle, without noise (§3.2).
+    """One explicit-Euler step of the Frenet kinematic bicycle, without noise
+    (docs/domains.md §4.3).
 
     .. math::
         \\dot s = v\\cos e_\\psi / (1 - \\kappa e_y),\\quad
@@ -73,7 +74,7 @@ def reward(
     control_weight: float = 0.1,
     departure_penalty: float = 50.0,
 ) -> FloatArray:
-    """``−(e_y² + w·(u/u_max)²)·Δt − penalty·departed`` (docs/domains.md §8.0, §8.6).
+    """``−(e_y² + w·(u/u_max)²)·Δt − penalty·departed`` (docs/domains.md §1.4, §4.5).
 
     ``state`` (..., ≥1) is the state *before* the step (e_y first), ``action`` (..., 1)
     the clipped command and ``departed`` (...) the failure flag of the step's outcome.

@@ -1,5 +1,5 @@
 """The lane-following environment: keep a car centred on a curved highway (docs/domains.md
-§3.2, §8.6, §8.17).
+§4).
 
 The paper's BAT simulator could not be found; this is the documented substitute: the
 kinematic bicycle of :mod:`lazyrl.envs.lane_following.dynamics` on a random road of
@@ -33,11 +33,11 @@ class LaneFollowingEnv(LazyEnv):
     The paper's lane-following task ("keep a car centred in its lane on a curved
     highway", Forbes & Andre §5), whose simulator came from the BATmobile project
     (Forbes, Huang, Kanazawa & Russell, *The BATmobile: Towards a Bayesian Automated
-    Taxi*, IJCAI-95; the paper cites it as 1997, docs/domains.md §0.3). BAT's simulator is
-    not public, so this is the substitute of docs/domains.md §3.2/§8.6: a kinematic bicycle
+    Taxi*, IJCAI-95; the paper cites it as 1997, docs/domains.md §8.1). BAT's simulator is
+    not public, so this is the substitute of docs/domains.md §4.1: a kinematic bicycle
     at a constant 25 m/s in road (Frenet) coordinates on a random road of straights,
     arcs and clothoids, steered by the front-wheel angle. Lateral quantities are
-    positive to the left; the reference point is the rear axle (§8.17).
+    positive to the left; the reference point is the rear axle (docs/domains.md §4.1).
 
     ## Observation Space
 
@@ -76,7 +76,7 @@ class LaneFollowingEnv(LazyEnv):
     ## Reward
 
     ``r = −(e_y² + 0.1·(u/u_max)²)·Δt − 50·departure`` on the state before the step
-    (:func:`reward`, docs/domains.md §8.0).
+    (:func:`reward`, docs/domains.md §1.4, §4.5).
 
     ## Starting State
 
@@ -104,7 +104,7 @@ class LaneFollowingEnv(LazyEnv):
 
     ## Version History
 
-    * v0: initial version (docs/domains.md §3.2, §8.6, §8.17).
+    * v0: initial version (docs/domains.md §4).
     """
 
     state_names = ("e_y", "e_psi", "kappa", "kappa_ahead")
@@ -155,7 +155,7 @@ class LaneFollowingEnv(LazyEnv):
         # process-noise stds [m/step], [rad/step]
         self.noise_e_y = check_positive(noise_e_y, "noise_e_y", allow_zero=True)
         self.noise_e_psi = check_positive(noise_e_psi, "noise_e_psi", allow_zero=True)
-        # std of the sensor noise on the observed e_y [m]; §3.2 suggests 0.05 when on
+        # std of the sensor noise on the observed e_y [m]; docs/domains.md §4.3 suggests 0.05
         self.measurement_noise = check_positive(
             measurement_noise, "measurement_noise", allow_zero=True
         )

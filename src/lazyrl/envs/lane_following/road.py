@@ -1,8 +1,8 @@
-"""The random highway of the lane-following domain (docs/domains.md §3.2, §8.6).
+"""The random highway of the lane-following domain (docs/domains.md §4.2).
 
 :class:`Road` gives the centre-line curvature κ(s) of a road of straights, arcs and
 clothoids; :class:`~lazyrl.envs.lane_following.LaneFollowingEnv` draws a new one per
-episode. The module constants are the default segment ranges of §3.2, shared by
+episode. The module constants are the default segment ranges of docs/domains.md §4.2, shared by
 :class:`Road` and the env's constructor.
 """
 
@@ -21,7 +21,7 @@ CLOTHOID_LENGTH = 50.0  # length of each transition curve [m]
 
 
 class Road:
-    """Centre-line curvature κ(s) of a random highway (docs/domains.md §3.2).
+    """Centre-line curvature κ(s) of a random highway (docs/domains.md §4.2).
 
     Alternating straights (length U[100, 300] m) and arcs (length U[150, 400] m,
     radius U[300, 1500] m, random sign), each arc entered and left through a clothoid

@@ -1,5 +1,5 @@
 """Tailgating's reference laws: the Intelligent Driver Model and the constant-time-gap ACC
-law (docs/domains.md §4.1, §4.2, §8.7, §8.17).
+law (docs/domains.md §5.7).
 
 :func:`idm_controller` and :func:`time_gap_controller` build them from a
 :class:`~lazyrl.envs.tailgating.env.TailgatingEnv`'s constants; the ``idm`` and ``time-gap``
@@ -29,7 +29,7 @@ def idm_acceleration(
     delta: float = 4.0,
     s0: float = 2.0,
 ) -> FloatArray:
-    """The Intelligent Driver Model (Treiber, Hennecke & Helbing 2000; docs/domains.md §4.1).
+    """The Intelligent Driver Model (Treiber, Hennecke & Helbing 2000; docs/domains.md §5.7).
 
     .. math:: a = a_{max}[1 - (v/v_0)^\\delta - (s^*/g)^2],\\quad
               s^* = s_0 + \\max(0, vT + v\\,\\Delta v_{IDM} / (2\\sqrt{a_{max} b}))
@@ -81,7 +81,7 @@ def idm_controller(
     v0: float | None = None,
     s0: float | None = None,
 ) -> IDMLaw:
-    """IDM driving the ego car: the tailgating reference (docs/domains.md §8.7, §8.17).
+    """IDM driving the ego car: the tailgating reference (docs/domains.md §5.7).
 
     Parameters
     ----------
@@ -89,7 +89,7 @@ def idm_controller(
         A :class:`~lazyrl.envs.tailgating.env.TailgatingEnv`, possibly wrapped.
     T : float
         Desired time headway [s]; at least the env's ``h_safe`` (2 s) keeps it out of
-        the tailgating zone in steady following (§8.17).
+        the tailgating zone in steady following (docs/domains.md §5.7).
     a_max, b : float
         IDM's maximum and comfortable accelerations [m/s²]. The deceleration actually
         commanded is limited only by the env's box (−6), which is what avoids collisions
@@ -113,7 +113,7 @@ def idm_controller(
 
 class TimeGapLaw:
     """The constant-time-gap ACC law ``a = k₁·(g − d_safe(v)) + k₂·Δv`` (unclipped), with
-    ``d_safe(v) = s₀ + h_safe·v`` (docs/domains.md §4.2, §8.7).
+    ``d_safe(v) = s₀ + h_safe·v`` (docs/domains.md §5.5, §5.7).
 
     Parameters
     ----------
@@ -138,7 +138,7 @@ class TimeGapLaw:
 
 
 def time_gap_controller(env: gym.Env, k1: float = 0.1, k2: float = 0.5) -> TimeGapLaw:
-    """The constant-time-gap law with the env's d_safe (docs/domains.md §4.2, §8.7).
+    """The constant-time-gap law with the env's d_safe (docs/domains.md §5.7).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""The tailgating dynamics as pure functions (docs/domains.md §4.2, §8.7).
+"""The tailgating dynamics as pure functions (docs/domains.md §5.2–§5.5).
 
 Two point masses in one lane: the ego car driven by its acceleration and the lead car by
 :func:`lead_acceleration`; both hold their acceleration over a step with their speeds
@@ -28,7 +28,7 @@ def lead_acceleration(
     limits: tuple[float, float] = (-4.0, 1.5),
     braking_decel: float = -6.0,
 ) -> FloatArray:
-    """The lead car's acceleration (docs/domains.md §4.2).
+    """The lead car's acceleration (docs/domains.md §5.3).
 
     .. math:: a_L = \\mathrm{clip}(a_0 (1 - (v_L/v_L^*)^\\delta), a_{min}, a_{max}),
               \\text{or } a_{brake} \\text{ during a braking event}
@@ -44,7 +44,8 @@ def _advance(
     v: FloatArray, a: FloatArray, dt: float, v_max: float
 ) -> tuple[FloatArray, FloatArray]:
     """Speed and distance after ``dt`` under constant ``a`` with the speed held in
-    [0, v_max]: the exact integral of the clipped speed ramp (no reversing, §8.7)."""
+    [0, v_max]: the exact integral of the clipped speed ramp (no reversing,
+    docs/domains.md §5.2)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         to_bound = np.where(a > 0, (v_max - v) / a, np.where(a < 0, v / -a, np.inf))
     t_free = np.clip(to_bound, 0.0, dt)
@@ -60,7 +61,7 @@ def transition(
     dt: float = 0.1,
     v_max: float = 33.3,
 ) -> FloatArray:
-    """One step of the two-car kinematics (docs/domains.md §4.2, §8.7).
+    """One step of the two-car kinematics (docs/domains.md §5.2).
 
     Both cars hold their acceleration over the step with speeds clipped to [0, v_max];
     positions integrate the clipped speeds. Unclipped this is
@@ -97,7 +98,7 @@ def reward(
     tailgating_weight: float = 5.0,
     collision_penalty: float = 100.0,
 ) -> FloatArray:
-    """``v/v_max − 5·max(0, 1 − g/d_safe(v)) − 100·collision`` (docs/domains.md §8.0, §8.7).
+    """``v/v_max − 5·max(0, 1 − g/d_safe(v)) − 100·collision`` (docs/domains.md §1.4, §5.5).
 
     ``state`` (..., 3) is the state *before* the step; ``collided`` (...) the failure
     flag of its outcome. The action does not enter the reward.

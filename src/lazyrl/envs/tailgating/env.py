@@ -1,5 +1,5 @@
 """The tailgating environment: follow a lead car as fast as possible without tailgating
-(docs/domains.md §4.2, §8.7, §8.17).
+(docs/domains.md §5).
 
 The paper's second driving task, rebuilt from standard models
 (:mod:`lazyrl.envs.tailgating.dynamics`): an ego point mass behind a lead car whose
@@ -41,8 +41,8 @@ class TailgatingEnv(LazyEnv):
     The paper's car-following task ("maintain a minimal safe following distance from
     another car … never tailgate, but still maximise speed", Forbes & Andre §5), from
     the BATmobile project (Forbes, Huang, Kanazawa & Russell, *The BATmobile: Towards a
-    Bayesian Automated Taxi*, IJCAI-95; the paper cites it as 1997, docs/domains.md §0.3).
-    BAT's simulator is not public; this is the substitute of docs/domains.md §4.2/§8.7: one
+    Bayesian Automated Taxi*, IJCAI-95; the paper cites it as 1997, docs/domains.md §8.1).
+    BAT's simulator is not public; this is the substitute of docs/domains.md §5.1: one
     straight lane, an ego point mass driven by its acceleration behind a lead car whose
     desired speed is resampled every U[5, 20] s from U[15, 30] m/s, reached with IDM's
     free-road term, and which brakes hard (−6 m/s² for U[1, 3] s) at random, 0.02
@@ -81,7 +81,7 @@ class TailgatingEnv(LazyEnv):
     ## Reward
 
     ``r = v/v_max − 5·max(0, 1 − g/d_safe(v)) − 100·collision`` on the state before the
-    step, with ``d_safe(v) = 2 + 2.0·v`` (:func:`reward`, docs/domains.md §8.0).
+    step, with ``d_safe(v) = 2 + 2.0·v`` (:func:`reward`, docs/domains.md §1.4, §5.5).
     ``info["tailgating"]`` flags that this step's state was inside d_safe (the steps the
     reward penalises), ``info["lead_braking"]`` a braking event during the step.
 
@@ -109,7 +109,7 @@ class TailgatingEnv(LazyEnv):
 
     ## Version History
 
-    * v0: initial version (docs/domains.md §4.2, §8.7, §8.17).
+    * v0: initial version (docs/domains.md §5).
     """
 
     state_names = ("g", "v", "dv")
