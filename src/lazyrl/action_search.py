@@ -1,12 +1,12 @@
 """Batched greedy action search over a box: ``argmax_a Q(s, a)`` for many states at once.
 
 Shared by every agent that maximises a learned Q-function over a continuous action box
-(the instance-based agents and the neural-network baseline, DOMAINS.md §8.14). The search is
-the one of DESIGN.md "The instance memory": evaluate a set of candidate actions for every
+(the instance-based agents and the neural-network baseline, docs/domains.md §6.5). The search
+is the one of docs/design.md §3.14: evaluate a set of candidate actions for every
 observation in one batched call, keep the best, then refine it by a few projected
 gradient-ascent steps.
 
-The paper (§2) *assumes* Q is unimodal in the action for a fixed state ("we generally assume a
+Paper §2 *assumes* Q is unimodal in the action for a fixed state ("we generally assume a
 unimodal distribution for the Q-values with respect to a particular state ... we can then use a
 gradient ascent strategy"). The candidate grid guards against the assumption failing mildly
 (the best of the grid is kept, and a refinement step is accepted only when it improves), but
@@ -59,8 +59,7 @@ def candidate_grid(
 
     Notes
     -----
-    DESIGN.md "The instance memory": "batched evaluation of candidate actions ... a grid or
-    random set".
+    docs/design.md §3.14 (the grid and its extras).
     """
     lo, hi = _as_box(low, high)
     if int(n_grid) < 2:
@@ -156,8 +155,8 @@ def greedy_actions(
 
     Notes
     -----
-    Paper §2 (greedy policy by gradient ascent under unimodality); DESIGN.md "The instance
-    memory"; DOMAINS.md §6.1 and §8.9 (grid of 21 refined by gradient ascent).
+    Paper §2 (greedy policy by gradient ascent under unimodality); docs/design.md §3.14;
+    docs/domains.md §6.2 (grid of 21 refined by 3 gradient steps).
     """
     lo, hi = _as_box(low, high)
     span = hi - lo

@@ -1,4 +1,4 @@
-"""The ``lazyrl`` command: list, run, plot, reproduce, bench (DESIGN.md "Architecture").
+"""The ``lazyrl`` command: list, run, plot, reproduce, bench (docs/design.md §2.1).
 
 Bad input — an unknown env, agent or experiment, an unknown option, a count below 1, a
 folder without the run files — prints one line on stderr naming the problem, writes

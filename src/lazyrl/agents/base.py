@@ -51,7 +51,7 @@ class BaseAgent(abc.ABC):
     seed : int or None
         Seeds the agent's random streams (exploration, planning) and the first
         ``reset`` of each env it learns on, through one ``numpy.random.SeedSequence``
-        (STYLE.md 11).
+        (docs/design.md §8.2, docs/domains.md §1.7).
 
     Notes
     -----

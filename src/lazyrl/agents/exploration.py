@@ -56,7 +56,8 @@ def perturb_action(
 
     Notes
     -----
-    DOMAINS.md §6.1 / §8.9 (exploration of the instance-based and neural SARSA agents).
+    docs/design.md §3.18, docs/domains.md §6.4 (exploration of the instance-based and neural
+    SARSA agents).
     """
     action = np.asarray(action, dtype=np.float64)
     noise = rng.standard_normal(action.shape) * np.asarray(sigma, dtype=np.float64)

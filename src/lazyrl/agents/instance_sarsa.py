@@ -4,9 +4,9 @@ Every real transition ``(s, a, r, s', a')`` gives the SARSA target
 ``r + γ (1 − terminated) Q̂(s', a')`` (a' is the action the agent is about to take, chosen
 by the exploration policy); the stored neighbours of ``(s, a)`` move toward it,
 ``Q_i ← Q_i + α δ ∂Q̂(s, a)/∂Q_i``, and the example is stored when the memory could not
-already predict it (paper §2, ``docs/design.md §3``). Both smoothers of the paper are offered:
-kernel regression (``kr-q``, the one the paper uses after §2) and locally weighted regression
-(``lwr-q``, "slightly closer to optimal" in Figure 1). The memory is
+already predict it (paper §2, ``docs/design.md §3.9–§3.10``). Both smoothers of the paper
+are offered: kernel regression (``kr-q``, the one the paper keeps after paper §2) and locally
+weighted regression (``lwr-q``, "slightly closer to optimal" in Figure 1). The memory is
 :class:`lazyrl.memory.InstanceQ`; :class:`InstanceLearner` gives it the learner interface of
 :class:`~lazyrl.agents.sarsa.SarsaAgent`, which runs the SARSA loop.
 """

@@ -1,4 +1,4 @@
-"""``ps``, ``dyna`` and ``lookahead``: the paper's model-based agent, ``DoModelBasedRL`` (§4).
+"""``ps``, ``dyna`` and ``lookahead``: the paper's model-based agent, ``DoModelBasedRL`` (paper §4).
 
 ::
 

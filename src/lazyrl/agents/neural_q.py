@@ -1,8 +1,8 @@
-"""``nn-q``: the neural-network SARSA baseline of the paper's Figure 1 (§2).
+"""``nn-q``: the neural-network SARSA baseline of the paper's Figure 1 (paper §2).
 
 A one-hidden-layer tanh network ``Q_w(s, a)`` over ψ = (s, a) scaled to [−1, 1], learned by
-the semi-gradient SARSA rule of §2, ``w ← w + α δ ∇_w Q_w(s, a)`` with
-``δ = r + γ (1 − terminated) Q_w(s', a') − Q_w(s, a)`` (``docs/design.md §3``). The greedy
+the semi-gradient SARSA rule of paper §2, ``w ← w + α δ ∇_w Q_w(s, a)`` with
+``δ = r + γ (1 − terminated) Q_w(s', a') − Q_w(s, a)`` (``docs/design.md §3.9``). The greedy
 action comes from the same action search as the instance-based agents
 (:func:`lazyrl.action_search.greedy_actions`), given the network's analytic ∂Q/∂a.
 

@@ -1,6 +1,6 @@
 """Reference agents that do not learn: ``random`` for any env, and the domains' control laws.
 
-The laws themselves live beside their envs and know nothing of agents (docs/design.md:
+The laws themselves live beside their envs and know nothing of agents (docs/design.md §2.1:
 each domain package of :mod:`lazyrl.envs` holds its env, its dynamics and its reference
 control law); :class:`ControllerAgent` wraps a law into an agent that clips its action into
 the env's box. The registered ones are :class:`LQRAgent` (``lqr``: cart-centering,

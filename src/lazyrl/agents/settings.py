@@ -61,7 +61,7 @@ def _set(obj: Any, checked: Mapping[str, Any]) -> None:
 
 @dataclass(frozen=True)
 class ExplorationConfig:
-    """Gaussian exploration noise of the learning agents (``docs/design.md §3``)."""
+    """Gaussian exploration noise of the learning agents (``docs/design.md §3.18``)."""
 
     scale: float = 0.1
     """Initial noise standard deviation, a fraction of each action range."""
@@ -129,7 +129,7 @@ class ModelConfig:
 @dataclass(frozen=True)
 class PlannerConfig:
     """The planning of the model-based agents: which backups, how many (paper §4;
-    ``docs/design.md §5–6``)."""
+    ``docs/design.md §5–§6``)."""
 
     kind: str = "prioritized"
     """``"prioritized"`` (prioritized sweeping), ``"random"`` (Dyna) or ``"lookahead"``."""

@@ -1,5 +1,5 @@
 """The instance memory: an incremental neighbour index, kernels, linear smoothers and the
-instance-based Q-function of the paper's §2 (DESIGN.md "The instance memory")."""
+instance-based Q-function of paper §2 (docs/design.md §3)."""
 
 from lazyrl.memory.index import NeighbourIndex, brute_force_knn
 from lazyrl.memory.kernels import KERNELS, epanechnikov, exponential, gaussian, get_kernel

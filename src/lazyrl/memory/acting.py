@@ -1,6 +1,6 @@
 """Acting on an :class:`~lazyrl.memory.InstanceQ`: greedy and cheap actions, the fused SARSA step.
 
-The greedy search at one state s (paper §2; DESIGN.md "The instance memory") runs over the
+The greedy search at one state s (paper §2; docs/design.md §3.14–§3.15) runs over the
 candidate set of s (:mod:`lazyrl.memory.candidates`, one state-index ball query, cached), so
 it needs no ψ query: the grid, the ``n_extra`` nearest states' actions and the user's extra
 candidates in one batch, then the refinement probes in one more (:mod:`~lazyrl.memory.
@@ -270,7 +270,7 @@ def _greedy_batch(mem: InstanceQ, s: FloatArray,
 
 
 def cheap_action(mem: InstanceQ, obs: ArrayLike) -> FloatArray:
-    """The paper's neighbour-weighted action â at states ``obs`` (DOMAINS.md §6.5).
+    """The paper's neighbour-weighted action â at states ``obs`` (docs/design.md §3.16).
 
     .. math:: \\hat a = \\frac{\\sum_i w_i g_i a_i}{\\sum_i w_i g_i}, \\quad
               g_i = \\exp((Q_i - \\max_j Q_j)/T)
@@ -308,7 +308,7 @@ def sarsa_step(
     terminated: bool, gamma: float,
     explore_fn: Callable[[FloatArray], ArrayLike] | None = None,
 ) -> tuple[FloatArray | None, UpdateResult]:
-    """One SARSA step of the paper's §2 in one call (what an agent does per real step).
+    """One SARSA step of paper §2 in one call (what an agent does per real step).
 
     ``a′ = explore_fn(greedy(s′))`` (the greedy action itself when ``explore_fn`` is None),
     ``target = r + γ (1 − terminated) Q̂(s′, a′)``, then :meth:`InstanceQ.update` at (s, a)

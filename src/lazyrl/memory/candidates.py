@@ -5,8 +5,8 @@ instances whose *state* lies within ``R`` of s, gathered by one ball query of th
 hold the exact k-nearest ψ-neighbours of (s, a) for every action a whose k-th neighbour lies
 within ``R`` (or, when fewer than k lie within the kernel radius, when ``R`` is that radius).
 A whole greedy search at s (grid, neighbours' actions, refinement) and the Q̂(s, a′) the agent
-asks for next are then numpy over this one set, with no further index query (DESIGN.md "The
-instance memory"; paper §2).
+asks for next are then numpy over this one set, with no further index query (docs/design.md
+§3.15; paper §2).
 
 For scalar actions the set is kept sorted by action, and each evaluated action a only looks at
 the window ``|a − a_i| ≤ R`` of it (one ``searchsorted``): the instances outside the window

@@ -2,7 +2,8 @@
 
 :class:`~lazyrl.memory.InstanceQ` takes a :class:`MemoryConfig`; the agents that hold a memory
 (``kr-q``, ``lwr-q``, ``ps``, ``dyna``, ``lookahead``) take one too, as ``memory=``, or its
-fields as flat keywords (``make_agent("kr-q", env, tau=0.2)``, ``docs/design.md §3``).
+fields as flat keywords (``make_agent("kr-q", env, tau=0.2)``; ``docs/design.md §3``, the
+defaults' reasons in ``docs/domains.md §6.2``).
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ class MemoryConfig:
     """How a round of batched backups changes the instances its rows share: ``"sum"`` (the
     paper's rule on every row), ``"mean"`` (a shared instance moves as for one row) or
     ``"averager"`` (KR only: each instance moves toward the rows' targets, so no value
-    leaves their range; ``docs/design.md §3``)."""
+    leaves their range; ``docs/design.md §3.11``)."""
 
     def __post_init__(self) -> None:
         checked: dict[str, Any] = {

@@ -1,6 +1,6 @@
 """Which instance a capped memory drops (``InstanceQ(max_instances=...)``; beyond the paper).
 
-The rule mirrors the paper's novelty test (§2: do not store what the memory already predicts
+The rule mirrors the paper's novelty test (paper §2: do not store what the memory already predicts
 within ε): among ``n_sample`` instances drawn at random, drop the one whose value its other
 neighbours reproduce best, ``argmin_j |Q_j − Q̂_{−j}(ψ_j)|`` (leave-one-out). Unlike "oldest
 first" it keeps rarely visited regions (the paper's point against forgetting); isolated

@@ -1,4 +1,4 @@
-"""Exact incremental nearest-neighbour index over scaled points (DESIGN.md "The instance memory").
+"""Exact incremental nearest-neighbour index over scaled points (docs/design.md §3.7).
 
 Static kd-trees (scipy's C++ ``cKDTree``, a log-structured set of them,
 :mod:`lazyrl.memory.trees`) hold the bulk of the points; recent inserts wait in a small
@@ -59,8 +59,8 @@ class NeighbourIndex:
 
     Notes
     -----
-    DESIGN.md "The instance memory" (a static tree plus a buffer, "or a log-structured set of
-    trees"); STYLE.md 16 (no Python loop over points: queries are one call per tree plus
+    ``docs/design.md §3.7`` (static trees plus a buffer, merged like the digits of a counter);
+    ``docs/design.md §8.5`` (no Python loop over points: queries are one call per tree plus
     vectorised numpy for the whole batch).
     """
 

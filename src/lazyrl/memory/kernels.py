@@ -1,7 +1,7 @@
 """Kernel weight functions of the instance memory: pure functions of distances.
 
 Distances are in scaled (unit-box) units and ``tau`` is the kernel width in the same units
-(DESIGN.md "The linear-smoother view"). Every kernel has a form taking the distance ``d`` and
+(docs/design.md §3.1–§3.2). Every kernel has a form taking the distance ``d`` and
 a form taking the *squared* distance ``d2`` (the smoothers work with squared distances and
 the Gaussian and Epanechnikov kernels need no square root).
 """
@@ -30,8 +30,8 @@ def gaussian(d: ArrayLike, tau: float) -> FloatArray:
 
     Notes
     -----
-    The library's default (DOMAINS.md §6.1, §8.9). The paper (§2) calls ``exp(−d/τ)`` "the
-    Gaussian"; that one is :func:`exponential`.
+    The library's default (docs/domains.md §6.2, docs/design.md §3.2). Paper §2 calls
+    ``exp(−d/τ)`` "the Gaussian"; that one is :func:`exponential`.
     """
     t = _check_tau(tau)
     x = np.asarray(d, dtype=np.float64) / t
@@ -39,7 +39,7 @@ def gaussian(d: ArrayLike, tau: float) -> FloatArray:
 
 
 def exponential(d: ArrayLike, tau: float) -> FloatArray:
-    """The paper's kernel ``exp(−d/τ)`` (§2, printed as the "Gaussian" weighting)."""
+    """The paper's kernel ``exp(−d/τ)`` (paper §2, printed as the "Gaussian" weighting)."""
     t = _check_tau(tau)
     return np.exp(-np.asarray(d, dtype=np.float64) / t)
 
@@ -48,7 +48,7 @@ def epanechnikov(d: ArrayLike, tau: float) -> FloatArray:
     """Epanechnikov kernel ``¾(1 − (d/τ)²)`` for ``d < τ``, else 0 (paper §2).
 
     The paper prints ``¾(1 − d²)`` without a width; the width τ scales the distance as for
-    the other kernels (DESIGN.md).
+    the other kernels (docs/design.md §3.2).
     """
     t = _check_tau(tau)
     x = np.asarray(d, dtype=np.float64) / t

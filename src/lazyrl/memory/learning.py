@@ -3,8 +3,8 @@
 Paper §2: ``δ = target − Q̂(s, a)``; every neighbour moves by ``ΔQ_i = α δ g_i`` (``g`` the
 smoother's coefficients, the TD gradient ``∂Q̂/∂Q_i``); then (s, a) is stored with value
 ``target`` when the memory could not already predict it (``|δ| > ε``) or has no neighbour
-within ``min_distance · τ`` (DESIGN.md "The instance memory"). Batches use simultaneous
-semantics (DESIGN.md "Model-based RL"). A capped memory evicts first
+within ``min_distance · τ`` (docs/design.md §3.9–§3.10). Batches use simultaneous
+semantics (docs/design.md §3.11). A capped memory evicts first
 (:mod:`lazyrl.memory.eviction`).
 """
 
@@ -42,7 +42,7 @@ def check_batch_update(mode: str, smoother: str) -> str:
 
 @dataclass(frozen=True)
 class UpdateResult:
-    """What one TD update changed (DESIGN.md "The instance memory").
+    """What one TD update changed (docs/design.md §3.9).
 
     Attributes
     ----------

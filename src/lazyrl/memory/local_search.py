@@ -1,4 +1,4 @@
-"""The greedy action search evaluated over candidate sets (DESIGN.md "The instance memory").
+"""The greedy action search evaluated over candidate sets (docs/design.md §3.14–§3.15).
 
 Two pieces of :meth:`lazyrl.memory.InstanceQ.greedy_action`:
 

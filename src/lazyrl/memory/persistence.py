@@ -1,7 +1,7 @@
 """Saving, restoring and bulk-loading an :class:`~lazyrl.memory.InstanceQ`.
 
 A memory is its configuration plus the scaled points and values of its live instances
-(:func:`state_dict`); the indexes and caches are rebuilt from those (``docs/design.md §3``).
+(:func:`state_dict`); the indexes and caches are rebuilt from those (``docs/design.md §3.13``).
 A checkpoint keeps the ids (the trees are rebuilt on load, the caches dropped).
 """
 

@@ -1,4 +1,4 @@
-"""InstanceQ: the instance-based Q-function of the paper's §2.
+"""InstanceQ: the instance-based Q-function of paper §2.
 
 Stored instances ψ_i = (s_i, a_i) (scaled into the unit box) with values Q_i; queries answered
 by a linear smoother over the neighbours (:mod:`lazyrl.memory.smoothers`); the TD update of the
@@ -67,10 +67,8 @@ class InstanceQ:
 
     Notes
     -----
-    Paper §2; ``docs/design.md §3``. What ``batch_update="averager"`` costs, measured on
-    CC-B at 10 backups per step (8 seeds, limit 25 trials): lookahead, which backs up its
-    own trajectory's actions, reached a score of 0.9 on 0 seeds against 6 with ``"sum"``;
-    ps and dyna were unchanged within the noise.
+    Paper §2; ``docs/design.md §3`` (what ``batch_update="averager"`` costs, as measured:
+    ``docs/design.md §3.11``).
     """
 
     batch_update = "sum"  # what a memory pickled before the option existed did
@@ -270,7 +268,7 @@ class InstanceQ:
         is stored with value ``target`` when ``insert`` says so:
 
         * ``"novelty"`` (real steps): ``|δ| > ε`` or no neighbour within ``min_distance · τ``;
-        * ``"if_no_neighbour"`` (simulated backups, DESIGN.md "Model-based RL");
+        * ``"if_no_neighbour"`` (simulated backups, docs/design.md §5.2);
         * ``"never"``, ``"always"``.
         """
         t = float(target)
@@ -338,7 +336,7 @@ class InstanceQ:
         return self.greedy_action(obs)[1]
 
     def cheap_action(self, obs: ArrayLike) -> FloatArray:
-        """The paper's neighbour-weighted action â at states ``obs`` (DOMAINS.md §6.5);
+        """The paper's neighbour-weighted action â at states ``obs`` (docs/design.md §3.16);
         see :func:`lazyrl.memory.acting.cheap_action`."""
         return acting.cheap_action(self, obs)
 
@@ -346,7 +344,7 @@ class InstanceQ:
         self, obs: ArrayLike, action: ArrayLike, reward: float, next_obs: ArrayLike,
         terminated: bool, gamma: float, explore_fn: Any = None,
     ) -> tuple[FloatArray | None, UpdateResult]:
-        """One real SARSA step of §2 in one call: what an agent does per environment step.
+        """One real SARSA step of paper §2 in one call: what an agent does per environment step.
 
         ``a′ = clip(explore_fn(greedy_action(s′)))`` (the greedy action when ``explore_fn``
         is None), ``target = r + γ Q̂(s′, a′)`` (just ``r`` when ``terminated``: no search,

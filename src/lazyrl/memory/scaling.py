@@ -1,10 +1,10 @@
 """Scaling of ψ = (s, a) into the unit box, and where the bounds come from.
 
-DESIGN.md "The linear-smoother view": before any distance, points are mapped by
+docs/design.md §3.1: before any distance, points are mapped by
 ``z = (ψ − low) / (high − low)``, so each coordinate spans [0, 1] over its range and the kernel
 width τ is a fraction of every range. The bounds come, in this order, from the env's finite
 ``scale_bounds``, from finite observation/action spaces, or from a running mean ± 3 std
-(the paper's "dimension scaling", §2), or are passed by the user.
+(the paper's "dimension scaling", paper §2), or are passed by the user.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def _finite_box(space: Any) -> tuple[FloatArray, FloatArray] | None:
 def scale_bounds_for(env: Any) -> tuple[FloatArray, FloatArray]:
     """Return finite ``(obs_low, obs_high)`` used to scale the state part of ψ.
 
-    Order (DESIGN.md "The linear-smoother view"): ``env.unwrapped.scale_bounds`` when the env
+    Order (docs/design.md §3.1): ``env.unwrapped.scale_bounds`` when the env
     declares it (every lazyrl env does), else the observation space's bounds when finite.
 
     Raises
@@ -126,7 +126,7 @@ def action_bounds_for(env: Any) -> tuple[FloatArray, FloatArray]:
 class RunningBoxEstimate:
     """Running mean ± ``n_std`` standard deviations per coordinate (Welford's algorithm).
 
-    The paper's "dimension scaling" (§2) for variables with no known range: feed it
+    The paper's "dimension scaling" (paper §2) for variables with no known range: feed it
     observations from a warm-up phase, then freeze the bounds with :meth:`bounds` and build the
     memory from them (the memory's scaling must not drift once instances are stored).
 

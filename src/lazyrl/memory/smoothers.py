@@ -1,9 +1,9 @@
 """Kernel regression and locally weighted regression as linear smoothers (pure, batched).
 
-DESIGN.md "The linear-smoother view": both predict a linear function of the stored values,
+docs/design.md §3.3: both predict a linear function of the stored values,
 ``Q̂(q) = Σ_i g_i(q) Q_i + (1 − Σ_i g_i(q)) Q₀`` over the neighbours i of the query q, so a
 smoother returns, per query, coefficients ``g`` over its neighbours. The prediction is
-:func:`predict_linear`; the TD gradient ``∇_{Q_i} Q̂`` of the paper (§2) is exactly ``g_i``.
+:func:`predict_linear`; the TD gradient ``∇_{Q_i} Q̂`` of paper §2 is exactly ``g_i``.
 
 Shapes: ``m`` queries, ``k`` neighbour slots per query (padding slots carry weight 0),
 ``D`` dimensions of scaled ψ.
@@ -81,7 +81,7 @@ def lwr_coefficients(
     Notes
     -----
     Paper §2 (LWR and its TD gradient ``w_i Σ_j q_j G_ji``, here in the weighted form
-    DESIGN.md fixes); DOMAINS.md §6.1, §8.9.
+    of docs/design.md §3.5); defaults in docs/domains.md §6.2–§6.3.
     """
     zq = np.asarray(z_q, dtype=np.float64)
     zn = np.asarray(z_nb, dtype=np.float64)

@@ -1,4 +1,4 @@
-"""A log-structured set of static kd-trees (DESIGN.md "The instance memory").
+"""A log-structured set of static kd-trees (docs/design.md §3.7).
 
 :class:`~lazyrl.memory.index.NeighbourIndex` keeps the bulk of its points in static
 ``cKDTree``\\ s (scipy builds one in O(n log n) and cannot insert into it). Rebuilding one tree

@@ -1,4 +1,4 @@
-"""The learned world model: a dynamic probabilistic network (paper §3.1; docs/design.md).
+"""The learned world model: a dynamic probabilistic network (paper §3.1; docs/design.md §4).
 
 * :mod:`~lazyrl.model.expressions` — the feature-expression language and its parser;
 * :mod:`~lazyrl.model.features` — feature expressions compiled into one batched program;

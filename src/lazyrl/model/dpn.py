@@ -1,5 +1,5 @@
-"""The dynamic probabilistic network model of the world (paper §3.1; docs/design.md "The DPN
-model").
+"""The dynamic probabilistic network model of the world (paper §3.1; docs/design.md
+§4).
 
 ``DPN(structure)`` learns one conditional distribution per node of a
 :class:`~lazyrl.model.structure.Structure` online (:mod:`lazyrl.model.fitting` says how,
@@ -53,7 +53,7 @@ class DPN(NodeFits):
         :func:`lazyrl.envs.structure_for`).
     ridge : float
         λ of the Gaussian nodes' ``A = λ·diag(s²) + Σφφᵀ``, ``s_j²`` the mean square of
-        feature j (so λ is unit-free; docs/domains.md §8.10, :mod:`lazyrl.model.estimators`).
+        feature j (so λ is unit-free; docs/design.md §4.3, :mod:`lazyrl.model.estimators`).
     learn_variance : bool
         Learn each Gaussian node's variance as its residual variance (default), or keep
         ``noise_var`` fixed (the paper's constant variance).
@@ -61,7 +61,7 @@ class DPN(NodeFits):
         The fixed variances, and the prior variances while a node has no more transitions
         than coefficients.
     var_floor : float
-        The learned variance is at least ``var_floor · range²`` (docs/domains.md §8.10).
+        The learned variance is at least ``var_floor · range²`` (docs/design.md §4.4).
     logistic_l2 : float
         Prior precision (L2 penalty) of the Bernoulli node's coefficients.
 
@@ -119,7 +119,7 @@ class DPN(NodeFits):
         return nxt, values[self._g.var_slot[REWARD]], values[self._g.var_slot[TERMINATED]]
 
     def mean_next(self, obs: ArrayLike, action: ArrayLike) -> MeanNext:
-        """The mean outcome of ``(s, a)``, propagated through the DAG (docs/design.md).
+        """The mean outcome of ``(s, a)``, propagated through the DAG (docs/design.md §4.6).
 
         Children of a node see its mean (for ``terminated``: the probability), in
         topological order. Inputs as in :meth:`partial_fit`; one row broadcasts against many.
@@ -168,7 +168,7 @@ class DPN(NodeFits):
         """Per-node log-densities of observed outcomes, ``log p(y_i | parents_i)``.
 
         The next-state nodes always; ``reward`` and ``terminated`` when given. Parents take
-        their observed values (the factorization of §3.1). A next-state node whose features
+        their observed values (the factorization of paper §3.1). A next-state node whose features
         use an outcome that is not given raises ``ValueError``.
         """
         o, a, single = as_batch(obs, action, self._n_obs, self._n_act)
@@ -221,7 +221,7 @@ class DPN(NodeFits):
         """Every node's feature matrix φ_i(ψ) ``(n, p_i)`` at the mean outcome, in one pass.
 
         Node parents take their propagated means, as in :meth:`mean_next`; column 0 is the
-        bias. The priorities' model term is ``Δμ_i = φ_i(ψ) · Δθ_i`` (docs/design.md §4).
+        bias. The priorities' model term is ``Δμ_i = φ_i(ψ) · Δθ_i`` (docs/design.md §6.4).
         """
         o, a, _ = as_batch(obs, action, self._n_obs, self._n_act)
         _, feats = self._propagate(o, a, None, want_features=True)
@@ -236,7 +236,7 @@ class DPN(NodeFits):
         For a node whose parents are all current-state or action variables this is
         ``Δμ_i = φ_i(ψ)·Δθ_i``; for a node that uses earlier next-step nodes it also
         carries their changes down the DAG (exactly, not only to first order) — the model
-        term of the priorities (docs/design.md "Prioritized sweeping").
+        term of the priorities (docs/design.md §4.6, §6.4).
 
         Returns
         -------

@@ -1,14 +1,14 @@
-"""Online estimators of the DPN's nodes (paper §3.1; DOMAINS.md §6.2, §8.3, §8.10).
+"""Online estimators of the DPN's nodes (paper §3.1; docs/design.md §4.3–§4.5).
 
 Gaussian nodes — ridge least squares by a QR update
     The paper solves the normal equations from accumulated statistics,
-    ``A = λI + Σφφᵀ``, ``b = Σφy`` (DOMAINS.md §6.2). We keep that estimator with two
+    ``A = λI + Σφφᵀ``, ``b = Σφy`` (docs/design.md §4.3). We keep that estimator with two
     changes. (1) The ridge is relative to each feature's own scale:
     ``A = λ·diag(s²) + Σφφᵀ`` with ``s_j²`` the running mean of ``φ_j²`` (1 for the bias),
     i.e. λ = 10⁻⁶ applied to standardized features. An absolute λ is not unit-free: lane
     following's ``u²`` (u ≤ 0.03 rad, so Σ(u²)² over 2,000 steps is ~10⁻⁵) was shrunk by
     tens of percent and its reward node's held-out error was 4·10⁵ times that of
-    ``lstsq``; with the relative ridge every node matches ``lstsq`` (DOMAINS.md §8.10).
+    ``lstsq``; with the relative ridge every node matches ``lstsq`` (docs/domains.md §6.6).
     (2) We hold a square root instead of ``A``: the upper-triangular ``R`` of ``[Φ, y]``,
     updated by a QR factorization of ``[R; φ_new, y_new]``; ``RᵀR = [A₀, b; bᵀ, Σy²]``, so
     the normal equations are accumulated exactly, θ comes from one more small QR of
@@ -113,14 +113,14 @@ def solve_factor(r: FloatArray, ridge: float, n: int) -> tuple[FloatArray, Float
 
 
 class GaussianBank:
-    """Scaled-ridge least squares for ``k`` linear-Gaussian nodes, updated together (§3.1).
+    """Scaled-ridge least squares for ``k`` linear-Gaussian nodes, updated together (paper §3.1).
 
     Parameters
     ----------
     sizes : sequence of int
         Number of coefficients (bias included) of each node.
     ridge : float
-        λ > 0 (DOMAINS.md §8.10: 10⁻⁶), relative to each feature's mean square.
+        λ > 0 (10⁻⁶ in the DPN, docs/domains.md §6.6), relative to each feature's mean square.
 
     Attributes
     ----------
@@ -195,7 +195,7 @@ def laplace_logit_mode(z0: float, s: float, y: float, tol: float = 1e-12) -> flo
 class LogisticNode:
     """Online L2-penalized logistic regression by sequential Laplace updates.
 
-    See the module docstring for the method and why it was chosen (DOMAINS.md §8.3).
+    See the module docstring for the method and why it was chosen (docs/design.md §4.5).
 
     Parameters
     ----------

@@ -1,7 +1,7 @@
 """The feature-expression language: its allow-list and its checked parser (paper §3.1).
 
 A DPN node's mean is a linear combination ``θᵀφ(parents)`` of features of its parents
-(docs/design.md "The DPN model"). A feature is written as a string over named variables —
+(docs/design.md §4.2). A feature is written as a string over named variables —
 ``"x"``, ``"v*a"``, ``"sin(theta)"``, ``"x**2"`` — so that a structure can be saved and put
 in a config file, or given as a Python callable.
 

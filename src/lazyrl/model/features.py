@@ -52,7 +52,7 @@ class FeatureProgram:
 
     Notes
     -----
-    Implements the feature functions φ of the paper's §3.1 and docs/design.md "The DPN model".
+    Implements the feature functions φ of paper §3.1 and docs/design.md §4.2.
     """
 
     def __init__(self, variables: Sequence[str]) -> None:

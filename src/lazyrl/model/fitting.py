@@ -1,11 +1,11 @@
 """The DPN's online learning: one estimator per node, fed transition by transition (paper
-§3.1, §4; docs/design.md "The DPN model").
+§3.1, §4; docs/design.md §4.3–§4.5).
 
 :class:`NodeFits` holds what :class:`~lazyrl.model.dpn.DPN` learns, one conditional
 distribution per node of a :class:`~lazyrl.model.structure.Structure`:
 
 * Gaussian nodes ``Y_i ~ N(θ_iᵀ φ_i, σ_i²)`` by ridge least squares (λ = 10⁻⁶ relative
-  to each feature's mean square, docs/domains.md §8.10), σ_i² the running residual variance
+  to each feature's mean square, docs/design.md §4.3), σ_i² the running residual variance
   with a floor of 10⁻⁸·range² (``range`` the spread of the node's targets seen so far), or
   fixed (``learn_variance=False``, the paper's choice);
 * the Bernoulli node ``terminated ~ Bernoulli(sigmoid(θᵀφ))`` by online Laplace logistic
@@ -106,7 +106,7 @@ class NodeFits:
         Returns
         -------
         dict of str to (p_i,) array
-            ``θ_new − θ_old`` for every node (the priorities need it, docs/domains.md §6.2).
+            ``θ_new − θ_old`` for every node (the priorities need it, docs/design.md §4.3).
 
         Raises
         ------

@@ -1,4 +1,4 @@
-"""A DPN structure compiled for batched evaluation (paper §3.1; DESIGN.md "The DPN model").
+"""A DPN structure compiled for batched evaluation (paper §3.1; docs/design.md §4.2).
 
 :class:`CompiledGraph` turns a :class:`~lazyrl.model.structure.Structure` into one shared
 :class:`~lazyrl.model.features.FeatureProgram` (common subexpressions computed once per

@@ -1,4 +1,4 @@
-"""The learned model seen as an environment (STYLE.md 6; mbrl-lib's model-env idea).
+"""The learned model seen as an environment (docs/design.md §4.6, §8.1; mbrl-lib's model-env idea).
 
 :class:`ModelEnv` wraps a :class:`~lazyrl.model.dpn.DPN` in the Gymnasium interface, so a
 planner, a test or an agent can step the model like the world: ``reset(options={"state":

@@ -1,9 +1,9 @@
 """DPN structures as data: nodes, their kinds and features; validation; JSON (paper §3.1).
 
-A structure is a DAG over next-step nodes (docs/design.md "The DPN model"). Current-state
+A structure is a DAG over next-step nodes (docs/design.md §4.1). Current-state
 variables carry the env's ``state_names``, action variables its ``action_names``; the
 nodes are ``next_<name>`` for every state variable, ``reward`` (Gaussian) and
-``terminated`` (Bernoulli: 1 when the step ends the episode in failure, docs/domains.md §8.3).
+``terminated`` (Bernoulli: 1 when the step ends the episode in failure, docs/domains.md §1.8).
 A node's features may use current-state variables, action variables and other nodes,
 as long as the node graph stays acyclic; a bias is always added by the model.
 
@@ -32,11 +32,11 @@ import gymnasium as gym
 from lazyrl.model.expressions import RESERVED_NAMES, FeatureLike, feature_inputs, feature_label
 
 NODE_KINDS: tuple[str, ...] = ("gaussian", "bernoulli")
-"""The conditional distributions a node may have (docs/design.md "The DPN model")."""
+"""The conditional distributions a node may have (docs/design.md §4.1)."""
 REWARD = "reward"
 """Name of the reward node."""
 TERMINATED = "terminated"
-"""Name of the Bernoulli failure-indicator node (docs/domains.md §8.3)."""
+"""Name of the Bernoulli failure-indicator node (docs/domains.md §1.8)."""
 NEXT_PREFIX = "next_"
 """Prefix of the next-step node of each state variable."""
 
@@ -88,7 +88,7 @@ class Node:
 
 @dataclass(frozen=True)
 class Structure:
-    """A validated DPN structure (paper §3.1; docs/design.md "The DPN model").
+    """A validated DPN structure (paper §3.1; docs/design.md §4.1).
 
     Parameters
     ----------
@@ -300,12 +300,12 @@ def _find_cycle(deps: Mapping[str, set[str]], done: set[str]) -> list[str]:
 def generic_structure(
     state_names: Sequence[str], action_names: Sequence[str], name: str = "generic"
 ) -> Structure:
-    """A default structure for an env without expert knowledge (docs/design.md "The DPN model").
+    """A default structure for an env without expert knowledge (docs/design.md §4.7).
 
     Every next-state node and the reward use all current-state and action variables
     through linear terms, squares and pairwise products (a full quadratic); ``terminated``
     is a Bernoulli node on the next-state variables and their squares (a box-like failure
-    region approximated by an ellipse, docs/domains.md §8.3).
+    region approximated by an ellipse, docs/domains.md §1.8).
 
     Parameters
     ----------

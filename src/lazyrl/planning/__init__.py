@@ -1,5 +1,5 @@
-"""Planning: which simulated backups to do (paper §4; ``docs/design.md``, "Prioritized
-sweeping in continuous spaces").
+"""Planning: which simulated backups to do (paper §4; ``docs/design.md
+§5–§6``).
 
 Re-exports the public names of the planning modules, from the bottom up: the priority queue
 (:mod:`~lazyrl.planning.queue`), the simulated backup (:mod:`~lazyrl.planning.backup`), the

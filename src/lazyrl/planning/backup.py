@@ -7,8 +7,8 @@ one), and moves the memory toward the Bellman target
 .. math:: y = \\hat r + \\gamma\\,(1 - p_\\text{term})\\,\\hat Q(\\hat s', \\hat a')
 
 with the same TD update as a real step (``Q_i += α δ g_i``). It inserts a new instance only
-where the memory has no neighbour within its minimum distance (``docs/design.md``,
-"Model-based RL"), so planning refines the memory instead of flooding it. Each backup reports
+where the memory has no neighbour within its minimum distance (``docs/design.md
+§5.2``), so planning refines the memory instead of flooding it. Each backup reports
 the changed stored values ΔQ, which the priorities consume.
 
 :func:`bellman_target` is the pure formula; :func:`model_backup` applies it to a batch of ψ on

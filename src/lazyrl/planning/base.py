@@ -15,7 +15,7 @@ time". This module holds what the three planners (:mod:`lazyrl.planning.planners
   priorities and candidate generation, so the cost of focusing can be held against its
   benefit.
 
-See ``docs/design.md``, "Prioritized sweeping in continuous spaces".
+See ``docs/design.md §5.1–§5.3``.
 """
 
 from __future__ import annotations
@@ -169,10 +169,9 @@ class Planner(abc.ABC):
         Most new instances the simulated backups of one real step may store (default: no
         limit beyond ``insert``). In four or more dimensions nearly every simulated backup
         lands where no instance lies within the minimum distance, so without a limit the
-        memory grows by about one instance per backup (``docs/design.md``, "Prioritized
-        sweeping in continuous spaces"); a limit makes it grow with the real experience instead,
-        at a cost in learning speed (:class:`~lazyrl.agents.model_based.ModelBasedAgent`
-        gives the measurement).
+        memory grows by about one instance per backup (``docs/design.md §5.2``); a limit
+        makes it grow with the real experience instead, at a cost in learning speed
+        (measured in ``docs/domains.md §6.7``).
     """
 
     # Defaults of options added after checkpoints were first written: an older pickled

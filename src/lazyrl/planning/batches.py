@@ -13,7 +13,7 @@ those steps is named here:
 * :class:`Evaluated` — rows to back up with everything their backup needs: ψ, the model's
   mean outcome, ``Q̂(ŝ′, â′)``, the TD error and the rows' own neighbours.
 
-See ``docs/design.md``, "Prioritized sweeping in continuous spaces".
+See ``docs/design.md §6.9``.
 """
 
 from __future__ import annotations

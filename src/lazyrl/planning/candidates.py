@@ -6,8 +6,7 @@ UseMCMCForPsi(state)``. This module is the first part (the second is
 from a Gaussian with its running mean and variance (:class:`RunningGaussian`), mixed with
 draws uniform over the env's ``scale_bounds`` (so planning reaches the walls the model knows
 before the agent hits them), the action uniform over its box. They are Dyna's candidates and
-the fallback of an empty queue (``docs/design.md``, "Prioritized sweeping in continuous
-spaces").
+the fallback of an empty queue (``docs/design.md §6.7``).
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ posterior is Gaussian in closed form. This module holds that algebra:
 * :func:`linearised_predecessors` — exact draws from the linearised posterior (exact for
   linear-Gaussian nodes, such as the cart-centering model).
 
-See ``docs/design.md``, "Prioritized sweeping in continuous spaces".
+See ``docs/design.md §6.8``.
 """
 
 from __future__ import annotations

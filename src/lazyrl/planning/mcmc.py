@@ -11,7 +11,7 @@ states (the predecessor target and its proposal shape are in
 * one global step scale is adapted during burn-in only (:func:`adapt_log_scale`, a
   Robbins–Monro rule on the log scale toward the middle of the acceptance band, 0.2–0.5 by
   default) and frozen afterwards, so the kept samples come from a fixed, valid Metropolis
-  kernel (``docs/design.md``, "Prioritized sweeping in continuous spaces").
+  kernel (``docs/design.md §6.8``).
 """
 
 from __future__ import annotations
@@ -179,8 +179,8 @@ def adapt_log_scale(log_scale: float, accept_rate: float, iteration: int,
               \\frac{α_t − α^*}{α^*}
 
     with ``α*`` the band's midpoint: the normalised error ``e_t ∈ [−1, 1]`` moves a far too
-    small and a far too large step equally fast (``docs/design.md``, "Prioritized sweeping in
-    continuous spaces": the step is tuned during burn-in toward an acceptance of 0.2–0.5).
+    small and a far too large step equally fast (``docs/design.md §6.8``: the step is tuned
+    during burn-in toward an acceptance of 0.2–0.5).
     """
     mid = 0.5 * (target_accept[0] + target_accept[1])
     err = (accept_rate - mid) / (1.0 - mid) if accept_rate > mid else (accept_rate - mid) / mid

@@ -8,8 +8,7 @@
   sweeping (in :mod:`lazyrl.planning.sweeping`).
 
 All three are :class:`~lazyrl.planning.base.Planner` s and share its loop, budget and backup;
-:func:`make_planner` builds one by name. See ``docs/design.md``, "Prioritized sweeping in
-continuous spaces".
+:func:`make_planner` builds one by name. See ``docs/design.md §5.4, §5.5, §6.9``.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ The density is written once (:func:`predecessor_log_target`), the sampler is the
   optionally refined by ``mh_steps`` Metropolis steps of the exact target for all chains as
   one array: they start where the posterior is, so a few steps suffice.
 
-See ``docs/design.md``, "Prioritized sweeping in continuous spaces".
+See ``docs/design.md §6.8``.
 """
 
 from __future__ import annotations

@@ -151,7 +151,7 @@ def score_model_term(v_samples: ArrayLike, samples: ArrayLike, mean: ArrayLike, 
               \\qquad s'_k \\sim N(\\mu, \\operatorname{diag}\\sigma^2)
 
     The paper's form (with the Gaussian score's 1/σ² that its printed equation lacks;
-    ``docs/design.md``, "Prioritized sweeping in continuous spaces"). A baseline ``b`` (e.g.
+    ``docs/design.md §6.4``). A baseline ``b`` (e.g.
     V̂(ŝ′)) leaves the expectation unchanged, since the score has mean zero, and removes most
     of the variance.
 
@@ -197,8 +197,8 @@ def local_slope(query: ArrayLike, points: ArrayLike, values: ArrayLike,
     .. math:: \\min_{b_0, b} \\sum_i K_i\\,(Q_i - b_0 - b^T (z_i - q))^2
               + λ \\sum_i K_i\\, τ^2 \\lVert b\\rVert^2
 
-    over the smoother's own neighbours (LWR's local model, ``docs/design.md``, "The
-    instance memory"), solved for all ``m`` queries as one batch of ``(d+1) × (d+1)`` systems. The
+    over the smoother's own neighbours (LWR's local model, ``docs/design.md
+    §3.5, §6.4``), solved for all ``m`` queries as one batch of ``(d+1) × (d+1)`` systems. The
     pathwise model term needs the slope of V̂ at the memory's resolution: a k-nearest kernel
     smoother is piecewise smooth with jumps where its neighbour set changes, and its
     derivative inside a piece misses the slope those jumps carry, while the local linear fit

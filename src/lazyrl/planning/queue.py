@@ -4,7 +4,7 @@ The paper's ``update-priorities`` (paper §4) removes a candidate from the queue
 its new priority to the old one and places it back. Candidates are continuous points that never
 repeat exactly, so "already there" means "in the same cell" of the scaled ψ space: a cell is the
 integer vector ``floor(z / cell_size)`` (side τ/2 in unit-box units by default;
-``docs/design.md``, "Prioritized sweeping in continuous spaces"). Keys are exact (small cells
+``docs/design.md §6.6``). Keys are exact (small cells
 packed into one integer-valued number, others as tuples of ints), so two points share a cell
 exactly when their floored coordinates are equal — no hashing collisions.
 

@@ -2,8 +2,8 @@
 
 The paper's loop: after each change to the model or the values, ``update-priorities`` scores
 fresh candidates ``W = PickRandomPsi ∪ UseMCMCForPsi(state)`` and places them on a queue; each
-planning iteration backs up the top of the queue. Here (``docs/design.md``, "Prioritized
-sweeping in continuous spaces"):
+planning iteration backs up the top of the queue. Here (``docs/design.md §6``; a
+round: ``docs/design.md §6.9``):
 
 * the queue is a :class:`~lazyrl.planning.queue.CellQueue` over cells of the scaled ψ space
   (side τ/2), accumulating the priorities of candidates that fall into a queued cell;
