@@ -71,7 +71,7 @@ def _register_learners() -> None:
                    "instance-based SARSA, locally-weighted-regression Q-function (paper §2)",
                    defaults={"smoother": "lwr"}, fixed=("smoother",))
     register_agent("nn-q", "lazyrl.agents.neural_q:NeuralQ",
-                   "SARSA with a one-hidden-layer tanh network, the Figure 1 baseline (§2)")
+                   "SARSA with a one-hidden-layer tanh network, the Figure 1 baseline (paper §2)")
     for name, planner in _PLANNERS.items():
         fixed = ("planner",)
         register_agent(name, _MODEL_BASED,

@@ -1,7 +1,7 @@
 """Helpers every benchmark shares: machine info, timing, an aligned text table.
 
-DESIGN.md "Architecture" (``bench/``): speed, scaling and sample-efficiency benchmarks
-ship inside the package so ``lazyrl bench`` works after ``pip install .``; STYLE.md 16:
+docs/design.md §2.1 (``bench/``): speed, scaling and sample-efficiency benchmarks ship
+inside the package so ``lazyrl bench`` works after ``pip install .``; docs/design.md §8.5:
 keep a benchmark beside every hot path. Each benchmark module exposes
 ``run(quick: bool = False) -> dict`` returning ``{"name", "machine", "rows", "notes"}``.
 """

@@ -16,7 +16,7 @@ box, built with one batched insertion), measured in one run:
 * insert: one insertion into both indexes (ψ and state), amortised over enough insertions
   to include the trees' merges; and the time of one full rebuild of both indexes.
 
-Targets (the issue): a SARSA step ≤ 100 µs at 10k instances and ≤ 2× that at 1M.
+Targets: a SARSA step ≤ 100 µs at 10k instances and ≤ 2× that at 1M.
 """
 
 from __future__ import annotations
@@ -165,9 +165,9 @@ def run(quick: bool = False) -> dict[str, Any]:
     rows = [_row(n, quick, rng) for n in (QUICK_SIZES if quick else SIZES)]
     by_n = {r["n"]: r for r in rows}
     notes = [
-        "psi is 4-D (3 state + 1 action), uniform in the unit box; defaults of DOMAINS.md §8.9 "
-        "(KR, Gaussian, tau=0.1, k=20 within 3 tau, 21-action grid + 5 neighbours' actions "
-        "+ 3 refinement steps)",
+        "psi is 4-D (3 state + 1 action), uniform in the unit box; the defaults of "
+        "docs/domains.md §6.2 (KR, Gaussian, tau=0.1, k=20 within 3 tau, 21-action grid + "
+        "5 neighbours' actions + 3 refinement steps)",
         "sarsa_step = greedy_action(s') + predict(s', a') + update(s, a, target) with novelty "
         "insertion, along a random walk; tree builds triggered by its insertions are included; "
         "sarsa_fused = the same per step in one InstanceQ.sarsa_step call; *_cpu_us = this "

@@ -1,4 +1,4 @@
-"""Benchmark of the DPN model on the cart-pole structure (paper §3.1; STYLE.md 16).
+"""Benchmark of the DPN model on the cart-pole structure (paper §3.1; docs/design.md §8.5).
 
 Measures, in one run, side by side:
 
@@ -10,7 +10,7 @@ Measures, in one run, side by side:
 * batched ``mean_next`` predictions per second at batch sizes 1, 100 and 10,000 — lazyrl
   against hand-written numpy features and one matrix product per node.
 
-The target (the model issue): at least 100k batched predictions per second.
+The target: at least 100k batched predictions per second.
 """
 
 from __future__ import annotations
@@ -152,7 +152,7 @@ def run(quick: bool = False) -> dict[str, Any]:
                 fast_target_met = False
 
     notes = [
-        "cart-pole structure (DOMAINS.md §2.3): 6 nodes, 31 coefficients; "
+        "cart-pole structure (docs/domains.md §3.4): 6 nodes, 31 coefficients; "
         f"{n_fit} random transitions, theta within ±1 rad",
         "the numpy update baseline fits only the 5 Gaussian nodes (no Bernoulli node) and "
         "skips input validation; the numpy mean baseline is hand-written for this structure",

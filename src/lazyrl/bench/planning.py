@@ -1,4 +1,4 @@
-"""Benchmark of model-based planning at 10k instances (paper §4; the model-based issue).
+"""Benchmark of model-based planning at 10k instances (paper §4; docs/design.md §8.5).
 
 One run measures, side by side on ``lazyrl/CartCentering-v0`` (CC-B) with a memory pre-filled
 with 10,000 instances and a model fitted beforehand:

@@ -4,7 +4,7 @@ An experiment (:class:`ExperimentConfig`) names envs, agents, trials and seeds;
 :func:`run_experiment` runs every (env, agent, seed) cell and writes a run folder
 (``config.json``, ``trials.csv``, ``summary.json``, PNG plots); :func:`plot_run` redraws
 the plots from those files; :func:`reproduce` runs the paper's experiments and writes
-``report.md`` (docs/design.md, "Experiments and results").
+``report.md`` (docs/design.md §7).
 
 The runner, plots and report import joblib and matplotlib: they load on first use.
 """

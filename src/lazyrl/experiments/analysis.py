@@ -2,7 +2,7 @@
 
 An experiment's analysis hook (registered with it, :mod:`lazyrl.experiments.catalog`)
 reads a run folder's files and returns its claims table and a markdown section for the
-report (docs/design.md, "Experiments and results"); :func:`fmt`, :func:`ci_text` and
+report (docs/design.md §7.4); :func:`fmt`, :func:`ci_text` and
 :func:`markdown_table` are the cells and tables every hook and the report write.
 """
 

@@ -16,7 +16,7 @@ imported, so a run folder from someone else cannot run code (a ``.pth`` file bes
 config naming ``site:addsitedir`` would otherwise do just that).
 
 ``references`` runs every reference controller and ``random`` on all five domains
-(DOMAINS.md §8.4, §8.17): it checks the envs, the controllers and the runner end to end,
+(docs/domains.md §7.2, §7.4): it checks the envs, the controllers and the runner end to end,
 and gives the top (reference) and the bottom (random, zero action) of every score.
 """
 
@@ -187,17 +187,17 @@ def legacy_analysis_notice(config: Any, where: str) -> str | None:
 # -- the references experiment ---------------------------------------------------------
 
 CC_A_LQR_COST = 1.5177
-"""CC-A's undiscounted LQR return from (p₀, 0) is −1.5177·p₀² (DOMAINS.md §8.4)."""
+"""CC-A's undiscounted LQR return from (p₀, 0) is −1.5177·p₀² (docs/domains.md §2.8)."""
 CC_B_LQR_COST = 1.6861
-"""CC-B's undiscounted LQR return from (p₀, 0) is −1.6861·p₀² (DOMAINS.md §8.4)."""
+"""CC-B's undiscounted LQR return from (p₀, 0) is −1.6861·p₀² (docs/domains.md §2.8)."""
 REFERENCE_AGENTS = ("lqr", "idm", "time-gap")
-"""The non-learning controllers; none may fail (DOMAINS.md §8.17)."""
+"""The non-learning controllers; none may fail (docs/domains.md §7.4)."""
 
 
 def figure1_starts() -> list[tuple[float, float]]:
     """Figure 1's start schedule: 20 trials at ±1, 10 at ±0.5, 10 at ±0.25, 10 at ±0.125.
 
-    The sign alternates trial by trial, starting with + (DOMAINS.md §1.3); the velocity
+    The sign alternates trial by trial, starting with + (docs/domains.md §2.4); the velocity
     is 0. Cycled by :class:`~lazyrl.experiments.wrappers.StartSchedule` it repeats after
     50 trials, as in the paper's caption.
     """
@@ -242,8 +242,8 @@ def references_config() -> ExperimentConfig:
             "LQR runs on cart-centering A and B, cart-pole and lane following, IDM and the "
             "constant-time-gap law on tailgating; a greedy evaluation follows the last trial. "
             "It fixes the top (reference, score 1) and bottom (zero action, score 0) of the "
-            "normalized score and checks that no reference controller fails (DOMAINS.md §8.4, "
-            "§8.17). "
+            "normalized score and checks that no reference controller fails "
+            "(docs/domains.md §7.2, §7.4). "
             "CC-A follows Figure 1's start schedule."
         ),
         envs=envs,
@@ -272,10 +272,10 @@ def analyze_references(run_dir: Path) -> Analysis:
     Returns
     -------
     Analysis
-        Claims: no reference controller fails (§8.17); CC-A's LQR return per trial is
-        −1.5177·p₀² from each scheduled start and CC-B's LQR evaluation return is
-        −1.6861·mean(p₀²) (§8.4, within 1 %); ``random`` earns less than the reference on
-        every env. Markdown: a table per env and agent (mean return ± std over seeds,
+        Claims: no reference controller fails (docs/domains.md §7.4); CC-A's LQR return per
+        trial is −1.5177·p₀² from each scheduled start and CC-B's LQR evaluation return is
+        −1.6861·mean(p₀²) (docs/domains.md §2.8, within 1 %); ``random`` earns less than the
+        reference on every env. Markdown: a table per env and agent (mean return ± std over seeds,
         failures, event totals, final normalized eval score).
     """
     run = load_run(run_dir)
@@ -301,7 +301,7 @@ def analyze_references(run_dir: Path) -> Analysis:
                 claims.append(
                     _claim(
                         f"{agent_label} never fails on {env_label}",
-                        "DOMAINS.md §8.17",
+                        "docs/domains.md §7.4",
                         0,
                         s["failures"],
                         s["failures"] == 0,
@@ -344,7 +344,7 @@ def _lqr_claims(run: Any) -> list[dict[str, Any]]:
             out.append(
                 _claim(
                     "CC-A LQR return per trial is −1.5177·p₀² from each scheduled start",
-                    "DOMAINS.md §8.4",
+                    "docs/domains.md §2.8",
                     f"{fmt(float(np.mean(expected)))} (mean)",
                     f"{fmt(float(np.mean(measured)))} (max rel. error {err:.2%})",
                     err < 0.01,
@@ -360,7 +360,7 @@ def _lqr_claims(run: Any) -> list[dict[str, Any]]:
             out.append(
                 _claim(
                     "CC-B LQR eval return is −1.6861·mean(p₀²) over the eval starts",
-                    "DOMAINS.md §8.4",
+                    "docs/domains.md §2.8",
                     expected_b,
                     f"{fmt(ev['r_ref'])} (rel. error {rel:.2%})",
                     rel < 0.01,

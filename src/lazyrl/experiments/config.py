@@ -1,6 +1,6 @@
 """An experiment is data: frozen, validated dataclasses with a JSON round-trip.
 
-docs/design.md, "Experiments and results": env ids and options (a start-state schedule
+docs/design.md §7.1: env ids and options (a start-state schedule
 applied by a Gymnasium wrapper), agents with their parameters and a label unique in the
 experiment, trials and seeds. Frozen dataclasses validated once in ``__post_init__``, a
 docstring per field; ``to_dict`` / ``from_dict`` write and read the ``config.json`` of a

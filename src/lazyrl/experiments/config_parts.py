@@ -3,7 +3,7 @@
 Frozen dataclasses validated once in ``__post_init__``, a docstring per field, each with a
 ``from_dict`` that reads what :meth:`ExperimentConfig.to_dict
 <lazyrl.experiments.config.ExperimentConfig.to_dict>` writes and refuses unknown keys
-(docs/design.md, "Experiments and results").
+(docs/design.md §7.1).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Greedy evaluation, the zero-action baseline and the normalized score (DOMAINS.md §8.4).
+"""Greedy evaluation, the zero-action baseline and the normalized score (docs/domains.md §7.2).
 
 Evaluation runs the deterministic policy without learning, from fixed start states or
 from fixed env seeds, so that scores taken at different points of learning (and by
@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike
 from lazyrl.types import FloatArray
 
 EVAL_SEED_BASE = 1000
-"""Env seeds of evaluation episodes from fixed starts: 1000, 1001, ... (DOMAINS.md §8.4)."""
+"""Env seeds of evaluation episodes from fixed starts: 1000, 1001, ... (docs/domains.md §7.2)."""
 
 
 class Policy(Protocol):
@@ -34,7 +34,7 @@ class Policy(Protocol):
 
 
 class ZeroPolicy:
-    """The zero-action policy ("hold speed / no steering", DOMAINS.md §8.17).
+    """The zero-action policy ("hold speed / no steering", docs/domains.md §7.2).
 
     Parameters
     ----------
@@ -85,7 +85,7 @@ def run_episode(
     options: dict[str, Any] | None = None,
     max_steps: int = 100_000,
 ) -> float:
-    """Run one greedy episode and return its undiscounted return (DOMAINS.md §8.4).
+    """Run one greedy episode and return its undiscounted return (docs/domains.md §7.1).
 
     Raises
     ------
@@ -112,7 +112,7 @@ def evaluate(
     starts: Sequence[ArrayLike] | None = None,
     seeds: Sequence[int] | None = None,
 ) -> list[float]:
-    """Greedy episodes of ``agent`` on ``env``, without learning (DOMAINS.md §8.4).
+    """Greedy episodes of ``agent`` on ``env``, without learning (docs/domains.md §7.2).
 
     Parameters
     ----------
@@ -167,7 +167,7 @@ def zero_action_return(
 
 
 def normalized_score(returns: ArrayLike, r_zero: float, r_ref: float) -> FloatArray:
-    """The normalized score ``(R − R_zero) / (R_ref − R_zero)`` (DOMAINS.md §8.4).
+    """The normalized score ``(R − R_zero) / (R_ref − R_zero)`` (docs/domains.md §7.2).
 
     Parameters
     ----------

@@ -1,6 +1,6 @@
 """``fig1-forgetting``: the paper's Figure 1 — a neural network forgets, instances do not.
 
-§2 of the paper trains Q-learners with three function approximators on the small
+Paper §2 trains Q-learners with three function approximators on the small
 cart-centering problem while the start state moves towards the goal (20 trials at ±1,
 then 10 each at ±0.5, ±0.25, ±0.125), then repeats the schedule. The claims:
 
@@ -9,9 +9,9 @@ then 10 each at ±0.5, ±0.25, ±0.125), then repeats the schedule. The claims:
     little drop off in performance";
 (b) "LWR was slightly closer to optimal".
 
-The optimal line is the undiscounted LQR return from each trial's start (DOMAINS.md §8.4).
+The optimal line is the undiscounted LQR return from each trial's start (docs/domains.md §7.1).
 Beyond the paper, the same instance-based agents at a 0.05 s decision step show the
-O(Δt) action-gap effect of DOMAINS.md §8.2.
+O(Δt) action-gap effect of docs/domains.md §2.6.
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def config() -> ExperimentConfig:
     return ExperimentConfig(
         name="fig1-forgetting",
         description=(
-            "Figure 1 (§2): SARSA with a neural network (nn-q), kernel regression (kr-q) and "
+            "Figure 1 (paper §2): SARSA with a neural network (nn-q), kernel regression (kr-q) and "
             "locally weighted regression (lwr-q) on the small cart-centering problem, the "
             "start moving towards the goal (trials 1-20 at ±1, 21-30 ±0.5, 31-40 ±0.25, "
             "41-50 ±0.125, signs alternating) and the schedule run twice; the optimal line "
@@ -208,7 +208,7 @@ def _ablation(run: Any) -> str:
     if not rows:
         return ""
     return (
-        "#### Ablation: decision step (DOMAINS.md §8.2, the O(Δt) action gap)\n\n"
+        "#### Ablation: decision step (docs/domains.md §2.6, the O(Δt) action gap)\n\n"
         "Relative gap = Σ(LQR − agent) / Σ|LQR| over trials 51-100, per seed, then the mean "
         "over seeds (0 = optimal; the LQR return is a cost integral, comparable across Δt). "
         "The spread of Q*(s, ·) over the actions shrinks with Δt, so at 0.05 s "

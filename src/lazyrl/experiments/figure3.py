@@ -3,7 +3,7 @@
 Figure 3 (paper §5) plots the average reward per trial of prioritized sweeping against
 model-free instance-based Q-learning on the "second" cart-centering problem (CC-B), over
 ten runs; the claim is that PS is above. This experiment adds the controls a demanding
-reader asks for (docs/design.md, "Prioritized sweeping in continuous spaces"): Dyna-random
+reader asks for (docs/design.md §6.10): Dyna-random
 and lookahead at the same number of backups, PS and Dyna at the same wall time per real
 step, and a larger budget (``ps-100``) for the sample-efficiency target beyond the paper
 (normalized score 0.9 within 2 trials). ``domains`` runs the same agents on cart-pole,
@@ -72,7 +72,7 @@ def config() -> ExperimentConfig:
     return ExperimentConfig(
         name="fig3-prioritized-sweeping",
         description=(
-            "Figure 3 (§5): prioritized sweeping (ps, 10 backups per real step) against "
+            "Figure 3 (paper §5): prioritized sweeping (ps, 10 backups per real step) against "
             "model-free instance-based SARSA (kr-q) on the second cart-centering problem "
             "(CC-B: Δt = 0.5 s, p₀ ~ U[−1.5, 1.5]); controls: Dyna-random and lookahead at "
             f"the same 10 backups, ps and dyna at the same {MS_PER_STEP:g} ms of planning per "
@@ -127,7 +127,7 @@ def domains_config() -> ExperimentConfig:
         description=(
             "The Figure 3 agents (kr-q, ps, dyna, lookahead; 10 backups per real step) on "
             "cart-pole, lane following and tailgating with their expert DPN structures "
-            "(DOMAINS.md §2.3, §3.2, §4.2): learning curves, failures during learning, and "
+            "(docs/domains.md §3.4, §4.6, §5.6): learning curves, failures during learning, and "
             "the final greedy return against the reference controller (LQR, LQR with "
             "curvature feed-forward, IDM)."
         ),

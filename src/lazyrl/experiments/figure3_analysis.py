@@ -126,9 +126,10 @@ def _comparisons(ttt: dict[str, list[float]], early: dict[str, dict[str, Any]],
     pairs = [
         ("PS learns faster than model-free instance-based Q-learning", "ps", "kr-q",
          "paper §5, Figure 3"),
-        ("PS beats Dyna-random at equal backups (10 per real step)", "ps", "dyna", "DESIGN.md"),
+        ("PS beats Dyna-random at equal backups (10 per real step)", "ps", "dyna",
+         "beyond the paper: docs/design.md §6.10"),
         (f"PS beats Dyna-random at equal wall time ({ms_per_step:g} ms per real step)",
-         timed_ps, timed_dyna, "DESIGN.md"),
+         timed_ps, timed_dyna, "beyond the paper: docs/design.md §6.10"),
         ("PS beats Dyna-random with the larger, growing budget (ps-100 vs dyna-100)", "ps-100",
          "dyna-100", "beyond the paper"),
     ]
@@ -159,7 +160,7 @@ def _large_budget_claims(run: RunFiles, env: str, trials: int,
     return [
         {
             "claim": "ps-100 reaches a normalized score of 0.9 within 2 trials (median)",
-            "source": "issue target, beyond the paper",
+            "source": "sample-efficiency target, beyond the paper",
             "expected": "≤ 2",
             "measured": _median_text(ttt["ps-100"]),
             "holds": bool(_median(ttt["ps-100"]) <= 2),

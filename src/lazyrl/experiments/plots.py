@@ -2,11 +2,11 @@
 
 ``plot_run`` reads ``config.json``, ``trials.csv`` and ``summary.json`` — never the
 runner's objects — so any run folder can be re-plotted later, on another machine. Curves
-show the mean reward per trial (the undiscounted return, DOMAINS.md §8.4) over seeds
-with a 95% band (§8.15) per agent, and the reference agents as dashed lines (the paper's
-"optimal policy" line of Figure 1). Rendering uses matplotlib's Agg canvas directly (no
-screen and no global backend change); each PNG is written atomically with the umask's
-mode (:func:`lazyrl._files.atomic_write`), so a killed redraw leaves the old plot.
+show the mean reward per trial (the undiscounted return, docs/domains.md §7.1) over seeds
+with a 95% band (docs/domains.md §7.3) per agent, and the reference agents as dashed lines
+(the paper's "optimal policy" line of Figure 1). Rendering uses matplotlib's Agg canvas
+directly (no screen and no global backend change); each PNG is written atomically with the
+umask's mode (:func:`lazyrl._files.atomic_write`), so a killed redraw leaves the old plot.
 """
 
 from __future__ import annotations

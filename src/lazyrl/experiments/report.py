@@ -1,6 +1,6 @@
 """``lazyrl reproduce``: run the paper's experiments and write ``report.md``.
 
-DESIGN.md "Experiments and results": ``reproduce`` runs the paper's figures (the
+docs/design.md §7.4: ``reproduce`` runs the paper's figures (the
 experiments registered with ``paper=True`` in :mod:`lazyrl.experiments.catalog`) into
 ``out/<experiment>/`` and writes ``out/report.md`` with the plots and a table of the
 paper's claims against the measured figures. The report is written from the run folders'

@@ -1,6 +1,6 @@
 """The files of a run folder, written from the tasks' results.
 
-A run folder holds (docs/design.md, "Experiments and results"):
+A run folder holds (docs/design.md §7.3):
 
 - ``config.json``: the resolved experiment (``"config"``) and how it ran (``"run"``:
   quick mode, seeds, jobs, version, start time, platform, and the config record that a

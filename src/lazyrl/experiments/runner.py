@@ -7,8 +7,8 @@ one cell file per finished task (:mod:`~lazyrl.experiments.cells`), then ``trial
 ``summary.json``, the plots and the analysis (:mod:`~lazyrl.experiments.results`). Cells
 are named ``{env}__{agent}__{seed}``. A cell that fails does not lose the others: what
 finished is written and the failures are reported. Everything is checked before anything
-is written (:mod:`~lazyrl.experiments.preflight`). See docs/design.md, "Experiments and
-results".
+is written (:mod:`~lazyrl.experiments.preflight`). See docs/design.md
+§7.2.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Statistics over seeds: the mean and 95 % t-interval, and the ``summary.json`` blocks.
 
 Every figure of a run is a mean over seeds with the 95 % t-interval of the mean
-(docs/design.md, "Experiments and results"): :func:`mean_ci` of one value per seed,
+(docs/design.md §7.3, docs/domains.md §7.3): :func:`mean_ci` of one value per seed,
 :func:`band` of a seeds × trials array (:func:`matrix`), and the ``summary.json`` of a run
 (:func:`run_summary`) built of one :func:`agent_summary` per (env, agent).
 """

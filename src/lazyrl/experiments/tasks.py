@@ -1,8 +1,8 @@
 """The units of parallel work of a run, and the task list built from an experiment.
 
 A run is a list of independent tasks, each seeded on its own, so that their numbers do
-not depend on how many run at once or in which order (docs/design.md, "Experiments and
-results"). There are three kinds:
+not depend on how many run at once or in which order (docs/design.md
+§7.2). There are three kinds:
 
 - :class:`CellTask`: one agent learning one env for one seed (the rows of ``trials.csv``),
   greedy-evaluated on a schedule when the experiment asks for it;

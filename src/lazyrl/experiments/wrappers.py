@@ -1,4 +1,4 @@
-"""The start-state schedule as a Gymnasium wrapper (DESIGN.md "Experiments and results").
+"""The start-state schedule as a Gymnasium wrapper (docs/design.md §7.1).
 
 Figure 1 of the paper moves the start state as learning goes on (trials 1–20 at ±1,
 then ±0.5, ±0.25, ±0.125, then again). A wrapper applies such a schedule to any agent's
