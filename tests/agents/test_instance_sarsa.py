@@ -1,4 +1,4 @@
-"""Instance-based SARSA ``kr-q`` / ``lwr-q`` (§2, DOMAINS.md §6.1, §8.9) and the shared
+"""Instance-based SARSA ``kr-q`` / ``lwr-q`` (paper §2, docs/domains.md §6.2) and the shared
 Gaussian exploration noise: the SARSA backup on a hand-built memory, terminal steps,
 exploration decay, determinism, checkpoints, a generic env and one learning test each."""
 
@@ -73,7 +73,7 @@ def test_obs_bounds_come_from_the_env_or_the_user():
 
 
 class _AlternatingStarts(gym.Wrapper):
-    """Reset at (+p0, 0), (−p0, 0), (+p0, 0), … (the Figure 1 sign rule, DOMAINS.md §1.3)."""
+    """Reset at (+p0, 0), (−p0, 0), (+p0, 0), … (the Figure 1 sign rule, docs/domains.md §2.4)."""
 
     def __init__(self, env: gym.Env, p0: float) -> None:
         super().__init__(env)

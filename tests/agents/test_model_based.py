@@ -218,7 +218,7 @@ STARTS = [(p, 0.0) for p in (1.5, -1.5, 1.0, -1.0, 0.5, -0.5)]
 
 def _trials_to(name: str, seed: int, limit: int, **params: object) -> int:
     """Trials until the greedy policy's normalized score from the fixed starts reaches 0.9
-    (DOMAINS.md §8.4); ``limit + 1`` if never."""
+    (docs/domains.md §7.2); ``limit + 1`` if never."""
     from lazyrl.experiments.evaluation import evaluate, normalized_score, zero_action_return
 
     ev = gym.make(CC)

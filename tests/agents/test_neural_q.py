@@ -1,4 +1,4 @@
-"""The neural-network SARSA baseline ``nn-q`` (§2, DOMAINS.md §8.14): network gradients,
+"""The neural-network SARSA baseline ``nn-q`` (paper §2, docs/domains.md §6.5): network gradients,
 the semi-gradient SARSA step, exploration, determinism, checkpoints, a generic env and
 one learning test on CC-A."""
 
@@ -230,7 +230,7 @@ def test_make_agent_refuses_unknown_parameter():
 
 
 class _AlternatingStarts(gym.Wrapper):
-    """Reset at (+p0, 0), (−p0, 0), (+p0, 0), … (the Figure 1 sign rule, DOMAINS.md §1.3)."""
+    """Reset at (+p0, 0), (−p0, 0), (+p0, 0), … (the Figure 1 sign rule, docs/domains.md §2.4)."""
 
     def __init__(self, env: gym.Env, p0: float) -> None:
         super().__init__(env)

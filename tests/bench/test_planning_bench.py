@@ -1,4 +1,4 @@
-"""``lazyrl bench planning`` runs and reports every figure the model-based issue asks for."""
+"""``lazyrl bench planning`` runs and reports every figure its docstring lists."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Cart-centering envs CC-A / CC-B and their LQR reference (docs/domains.md §1, §5, §8.2, §8.4)."""
+"""Cart-centering envs CC-A / CC-B and their LQR reference (docs/domains.md §2)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Continuous-force cart-pole and its LQR reference (docs/domains.md §2, §8.5)."""
+"""Continuous-force cart-pole and its LQR reference (docs/domains.md §3)."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ from lazyrl.envs.cart_pole import (
 
 ENV_ID = "lazyrl/CartPole-v0"
 WRAPPER_WARNING = "is different from the unwrapped version"
-# The force is in newtons, F ∈ [−10, 10] (docs/domains.md §8.5), so check_env's advice to use a
+# The force is in newtons, F ∈ [−10, 10] (docs/domains.md §3.2), so check_env's advice to use a
 # normalized action box is expected; every other warning is a failure.
 NORMALIZE_WARNING = "we recommend using a symmetric and normalized space"
 

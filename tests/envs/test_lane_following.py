@@ -1,5 +1,4 @@
-"""Tests of the lane-following env, its pure dynamics, road and LQR (docs/domains.md §3.2, §8.6,
-§8.17)."""
+"""Tests of the lane-following env, its pure dynamics, road and LQR (docs/domains.md §4)."""
 
 from __future__ import annotations
 
@@ -224,7 +223,7 @@ def test_lqr_gain_matches_riccati_iteration_and_spec() -> None:
         k = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
         p = q + a.T @ p @ (a - b @ k)
     np.testing.assert_allclose(lqr_gain(), k[0], rtol=1e-8)
-    np.testing.assert_allclose(lqr_gain(), [0.068, 0.696], atol=1e-3)  # docs/domains.md §8.17
+    np.testing.assert_allclose(lqr_gain(), [0.068, 0.696], atol=1e-3)  # docs/domains.md §4.7
     k3 = lqr_gain(tau_delta=0.2)
     a3 = np.array([[1, 2.5, 0], [0, 1, 2.5 / 2.7], [0, 0, 0.5]]) - np.array([[0], [0], [0.5]]) * k3
     assert np.max(np.abs(np.linalg.eigvals(a3))) < 1

@@ -1,4 +1,4 @@
-"""Checks over the whole registry (STYLE.md 10): every lazyrl env passes Gymnasium's
+"""Checks over the whole registry (docs/design.md §8.4): every lazyrl env passes Gymnasium's
 checker without warnings, is deterministic under a seed and follows LazyEnv's contract."""
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Tests of the tailgating env, its pure dynamics and the IDM / time-gap references
-(docs/domains.md §4.2, §8.7, §8.17)."""
+(docs/domains.md §5)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""The incremental index equals brute force after any sequence of operations (STYLE.md 17)."""
+"""The incremental index equals brute force after any sequence of operations
+(docs/design.md §3.7, §8.6)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Kernels, smoothers and scaling: properties and oracles (STYLE.md 17–18)."""
+"""Kernels, smoothers and scaling: properties and oracles (docs/design.md §8.6)."""
 
 from __future__ import annotations
 

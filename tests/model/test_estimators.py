@@ -119,7 +119,7 @@ def test_logistic_batch_equals_sequential():
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_logistic_separates_a_box_failure_region_from_squared_features(seed):
-    # DOMAINS §8.3: failure when |x| > 2 (the "box" along x), learned on {1, x²}, x mostly
+    # docs/domains.md §1.8: failure when |x| > 2 (the "box" along x), learned on {1, x²}, x mostly
     # inside as in an RL run; online, one transition at a time.
     rng = np.random.default_rng(seed)
     x = rng.normal(0.0, 1.0, 3000)

@@ -1,4 +1,4 @@
-"""The shipped structures against the true dynamics (DOMAINS.md §8.5, §8.10).
+"""The shipped structures against the true dynamics (docs/domains.md §3.4, §6.6).
 
 Coefficient recovery on the float64 pure transition functions (no process noise), and,
 for the noisy, partly hidden driving domains, the online model's one-step error against
@@ -22,7 +22,7 @@ N_TRAIN = 2000
 
 
 def true_cart_pole_coefficients(env: cp.ContinuousCartPoleEnv) -> dict[str, np.ndarray]:
-    """DOMAINS.md §2.3's coefficients for this env's constants (bias first)."""
+    """docs/domains.md §3.4's coefficients for this env's constants (bias first)."""
     tau, g, l, mp = env.tau, env.gravity, env.length, env.masspole
     m = env.masscart + env.masspole
     w = env.cost_weights

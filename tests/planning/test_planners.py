@@ -1,6 +1,6 @@
 """Tests of the simulated backup, the candidates and the three planners (paper §3–§4).
 
-The chain of :class:`ChainModel` is the tiny deterministic problem of issue test 5: with a
+The chain of :class:`ChainModel` is the tiny deterministic problem of docs/design.md §8.6: with a
 nearest-neighbour memory (``k = 1``, ``α = 1``) one instance per cell, the dynamics moving
 exactly one cell to the right, the planners' backups are tabular Bellman backups, and value
 iteration on the same instance set has the closed form ``γ^(N−1−i)``.
@@ -151,7 +151,7 @@ def test_model_backup_inserts_only_where_no_neighbour_is_near() -> None:
         model_backup(mem, ChainModel(), [[0.5]], [[0.0]], 0.9, next_action="best")
 
 
-# -- issue test 5 ------------------------------------------------------------------------
+# -- the chain: prioritized sweeping against value iteration --------------------------------
 
 def test_prioritized_reaches_the_value_iteration_values_in_fewer_backups_than_random() -> None:
     ps = [backups_to_converge("prioritized", s) for s in range(5)]

@@ -1,5 +1,4 @@
-"""Tests of the priority terms (paper §4; docs/design.md, "Prioritized sweeping in continuous
-spaces")."""
+"""Tests of the priority terms (paper §4; docs/design.md §6.1–§6.4)."""
 
 from __future__ import annotations
 
@@ -133,7 +132,7 @@ def test_terms_sum_and_abs() -> None:
     np.testing.assert_allclose(pathwise_model_term([[1.0, 2.0]], [[0.5, -1.0]], 0.5), [-0.75])
 
 
-# -- issue test 3: the Q-change term is the change of the target ---------------------------
+# -- the Q-change term is the change of the target -----------------------------------------
 
 def test_q_change_term_equals_the_change_of_the_backup_target() -> None:
     """γ(1−p)Σ g ΔQ equals the finite-difference change of y = r̂ + γ(1−p)Q̂(ŝ′, â) when the
@@ -159,7 +158,7 @@ def test_q_change_term_equals_the_change_of_the_backup_target() -> None:
     np.testing.assert_allclose(term, fd, rtol=1e-6, atol=1e-9)
 
 
-# -- issue test 2: the two forms of the model term ------------------------------------------
+# -- the two forms of the model term ---------------------------------------------------------
 
 def _gaussian_case(m: int = 4, seed: int = 0) -> tuple[np.ndarray, ...]:
     rng = np.random.default_rng(seed)

@@ -1,4 +1,4 @@
-"""CellQueue semantics: accumulate, capacity, threshold, ties (paper §4; docs/design.md).
+"""CellQueue semantics: accumulate, capacity, threshold, ties (paper §4; docs/design.md §6.6).
 
 A hypothesis test holds the queue against a reference model written differently (a dict and a
 sort over the whole state after every operation).
