@@ -18,7 +18,7 @@ setting means the same thing (and is refused with the same words) wherever it is
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, Literal, TypeVar, overload
 
 import numpy as np
@@ -78,6 +78,19 @@ def _outside(x: float, low: float | None, high: float | None, low_open: bool,
     return too_low or too_high
 
 
+def _admit(value: Any, name: str, accepts: str, allow_none: bool,
+           is_kind: Callable[[Any], bool]) -> str | None:
+    """What ``name`` accepts, or ``None`` when ``value`` is an allowed ``None``; a
+    ``TypeError`` when ``value`` is not of the kind ``is_kind`` tests."""
+    if allow_none:
+        if value is None:
+            return None
+        accepts = "None or " + accepts
+    if not is_kind(value):
+        raise _error(TypeError, name, accepts, value)
+    return accepts
+
+
 @overload
 def check_int(value: Any, name: str, *, low: int | None = ..., high: int | None = ...,
               allow_none: Literal[False] = ...) -> int: ...
@@ -103,13 +116,10 @@ def check_int(value: Any, name: str, *, low: int | None = None, high: int | None
         ...
     TypeError: k must be an integer >= 1, got 2.7 (float)
     """
-    accepts = "an integer" + _bounds_text(low, high, False, False)
-    if allow_none:
-        if value is None:
-            return None
-        accepts = "None or " + accepts
-    if not is_integer(value):
-        raise _error(TypeError, name, accepts, value)
+    accepts = _admit(value, name, "an integer" + _bounds_text(low, high, False, False),
+                     allow_none, is_integer)
+    if accepts is None:
+        return None
     if _outside(int(value), low, high, False, False):
         raise _error(ValueError, name, accepts, value)
     return int(value)
@@ -138,13 +148,11 @@ def check_real(value: Any, name: str, *, low: float | None = None, high: float |
     ValueError
         If it is NaN, infinite or outside the range.
     """
-    accepts = "a finite real number" + _bounds_text(low, high, low_open, high_open)
-    if allow_none:
-        if value is None:
-            return None
-        accepts = "None or " + accepts
-    if not is_real(value):
-        raise _error(TypeError, name, accepts, value)
+    accepts = _admit(value, name,
+                     "a finite real number" + _bounds_text(low, high, low_open, high_open),
+                     allow_none, is_real)
+    if accepts is None:
+        return None
     try:
         out = float(value)
     except OverflowError:  # an int beyond float64's range

@@ -80,12 +80,8 @@ class InstanceSarsa(SarsaAgent):
     memory : MemoryConfig, mapping or None
         The memory's settings (:class:`~lazyrl.memory.config.MemoryConfig`); ``None`` for
         :data:`LEARNER_MEMORY`.
-    exploration : ExplorationConfig, mapping or None
-        The exploration noise (:class:`~lazyrl.agents.settings.ExplorationConfig`).
-    gamma : float
-        Discount factor (0.99).
-    obs_bounds : None or (low, high)
-        The box ψ's state part is scaled by; default the env's ``scale_bounds``.
+    exploration, gamma, obs_bounds
+        As :class:`~lazyrl.agents.sarsa.SarsaAgent` (0.99 for ``gamma``).
     **settings
         Flat names of the settings (``tau=0.2``, ``exploration_scale=0.2``;
         :mod:`lazyrl.agents.settings`).

@@ -66,12 +66,8 @@ class ModelBasedAgent(SarsaAgent):
         :data:`~lazyrl.agents.instance_sarsa.LEARNER_MEMORY`.
     model : ModelConfig, mapping or None
         The DPN's structure and ridge (:class:`~lazyrl.agents.settings.ModelConfig`).
-    exploration : ExplorationConfig, mapping or None
-        The exploration noise (:class:`~lazyrl.agents.settings.ExplorationConfig`).
-    gamma : float
-        Discount factor (0.99).
-    obs_bounds : None or (low, high)
-        The box ψ's state part is scaled by; default the env's ``scale_bounds``.
+    exploration, gamma, obs_bounds
+        As :class:`~lazyrl.agents.sarsa.SarsaAgent` (0.99 for ``gamma``).
     **settings
         Flat names of the settings (``backups_per_step=100``, ``tau=0.2``;
         :mod:`lazyrl.agents.settings`).

@@ -96,10 +96,7 @@ def mlp_param_grad(params: MLPParams, x: FloatArray) -> MLPParams:
               \\partial Q/\\partial b_1 = w_2 \\odot (1 - h^2), \\quad
               \\partial Q/\\partial W_1 = (w_2 \\odot (1 - h^2))\\, x^\\top
 
-    Parameters
-    ----------
-    params : MLPParams
-    x : ndarray, shape (n, n_inputs)
+    The arguments are :func:`mlp_forward`'s.
 
     Returns
     -------
@@ -117,19 +114,8 @@ def mlp_param_grad(params: MLPParams, x: FloatArray) -> MLPParams:
 
 
 def mlp_value_and_input_grad(params: MLPParams, x: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """``Q(x)`` and its gradient with respect to the input, ``W_1ᵀ (w_2 ⊙ (1 − h²))``,
-    from one forward pass.
-
-    Parameters
-    ----------
-    params : MLPParams
-    x : ndarray, shape (n, n_inputs)
-
-    Returns
-    -------
-    q : ndarray, shape (n,)
-    grad : ndarray, shape (n, n_inputs)
-    """
+    """``Q(x)`` (n,) and its gradient with respect to the input, ``W_1ᵀ (w_2 ⊙ (1 − h²))``
+    (n, n_inputs), from one forward pass (arguments as :func:`mlp_forward`)."""
     q, h = mlp_forward(params, x)
     return q, (params.w2 * (1.0 - h * h)) @ params.w1
 
@@ -246,12 +232,9 @@ class NeuralQ(SarsaAgent):
         Seeds the weight initialisation, the exploration noise and the first ``reset``.
     network : NetworkConfig, mapping or None
         The network's settings (:class:`~lazyrl.agents.settings.NetworkConfig`).
-    exploration : ExplorationConfig, mapping or None
-        The exploration noise (:class:`~lazyrl.agents.settings.ExplorationConfig`).
-    gamma : float
-        Discount factor (0.99).
-    obs_bounds : None or (low, high)
-        Observation box mapped to [−1, 1]; default the env's ``scale_bounds``.
+    exploration, gamma, obs_bounds
+        As :class:`~lazyrl.agents.sarsa.SarsaAgent` (0.99 for ``gamma``; ``obs_bounds`` is
+        the box the state part of the input is mapped to [−1, 1] from).
     **settings
         Flat names of the settings (``learning_rate=0.001``; :mod:`lazyrl.agents.settings`).
 

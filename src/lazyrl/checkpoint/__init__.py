@@ -4,7 +4,8 @@
 random streams, history — so that learning continued from the file equals learning that
 never stopped; :func:`load_agent` reads it back, picking the class by the agent's registered
 name. Nothing in the file is ever unpickled, imported or called by name: the format
-(:mod:`lazyrl.checkpoint.archive`, :mod:`lazyrl.checkpoint.state`; ``docs/checkpoints.md``)
+(:mod:`lazyrl.checkpoint.archive`, :mod:`lazyrl.checkpoint.state`,
+:mod:`lazyrl.checkpoint.tables`; ``docs/checkpoints.md``)
 holds data only, and every class and function it may name comes from a fixed table in
 code. Checkpoints from lazyrl 0.1 were pickles; :func:`convert_pickle_checkpoint`
 (``lazyrl convert --trust``) turns one that you trust into this format.
@@ -22,14 +23,8 @@ from typing import Any
 import numpy as np
 
 from lazyrl.checkpoint.archive import read_archive, write_archive
-from lazyrl.checkpoint.state import (
-    arrays_equal,
-    class_name,
-    class_table,
-    decode,
-    encode,
-    register_checkpoint_class,
-)
+from lazyrl.checkpoint.state import arrays_equal, decode, encode
+from lazyrl.checkpoint.tables import class_name, class_table, register_checkpoint_class
 
 __all__ = [
     "FORMAT",

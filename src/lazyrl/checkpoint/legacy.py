@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from lazyrl.checkpoint.state import class_table, function_table
+from lazyrl.checkpoint.tables import class_table, function_table
 
 _OLD_MAGIC = "lazyrl-agent-checkpoint"
 _OLD_VERSION = 1

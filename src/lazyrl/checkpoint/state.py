@@ -12,9 +12,11 @@ closed (``docs/checkpoints.md`` lists it):
   floating dtypes), numpy scalars and dtypes, ``slice``;
 * random streams: ``numpy.random.Generator`` as its bit generator's name and state (JSON),
   ``numpy.random.SeedSequence`` as its entropy and spawn key;
-* functions from a fixed table (:func:`function_table`: the operators and functions a
-  feature expression may use, the kernels) — never a callable named by the file;
-* objects of the classes in a fixed table (:func:`class_table`: lazyrl's own agents,
+* functions from a fixed table (:func:`~lazyrl.checkpoint.tables.function_table`: the
+  operators and functions a feature expression may use, the kernels) — never a callable
+  named by the file;
+* objects of the classes in a fixed table (:func:`~lazyrl.checkpoint.tables.class_table`:
+  lazyrl's own agents,
   memories, models and planners, and ``gymnasium.spaces.Box``), rebuilt with
   ``cls.__new__(cls)`` and their saved ``__dict__`` (or their ``__setstate__``) — never
   ``__init__``, ``__reduce__`` or an import of a name read from the file.
@@ -26,161 +28,22 @@ stays shared after loading, as it was before saving.
 
 from __future__ import annotations
 
-import importlib
 import math
 from collections.abc import Callable, Iterable
 from typing import Any, ClassVar
 
 import numpy as np
 
+from lazyrl.checkpoint.tables import (
+    BIT_GENERATORS,
+    check_dtype,
+    class_table,
+    defines,
+    function_table,
+)
 from lazyrl.types import FloatArray
 
-__all__ = [
-    "ALLOWED_DTYPE_KINDS",
-    "class_name",
-    "class_table",
-    "decode",
-    "encode",
-    "function_table",
-    "register_checkpoint_class",
-]
-
-ALLOWED_DTYPE_KINDS = frozenset("biuf")
-"""numpy dtype kinds an array or scalar may have: boolean, signed, unsigned, floating."""
-
-# Classes lazyrl saves, as "module:qualname" resolved in code (never from a file's text).
-_BUILTIN_CLASSES = (
-    "lazyrl.agents.instance_sarsa:InstanceSarsa",
-    "lazyrl.agents.model_based:ModelBasedAgent",
-    "lazyrl.agents.neural_q:NeuralQ",
-    "lazyrl.agents.neural_q:MLPParams",
-    "lazyrl.agents.reference:RandomAgent",
-    "lazyrl.agents.exploration:GaussianExploration",
-    "lazyrl.agents.instance_sarsa:InstanceLearner",
-    "lazyrl.agents.neural_q:NeuralQFunction",
-    "lazyrl.agents.settings:ExplorationConfig",
-    "lazyrl.agents.settings:NetworkConfig",
-    "lazyrl.agents.settings:ModelConfig",
-    "lazyrl.agents.settings:PlannerConfig",
-    "lazyrl.memory.config:MemoryConfig",
-    "lazyrl.agents.reference:LQRAgent",
-    "lazyrl.agents.reference:IDMAgent",
-    "lazyrl.agents.reference:TimeGapAgent",
-    "lazyrl.envs.control:LinearFeedback",
-    "lazyrl.envs.lane_following.control:LaneKeepingLaw",
-    "lazyrl.envs.tailgating.control:IDMLaw",
-    "lazyrl.envs.tailgating.control:TimeGapLaw",
-    "lazyrl.memory.qfunction:InstanceQ",
-    "lazyrl.memory.index:NeighbourIndex",
-    "lazyrl.memory.trees:TreeSet",
-    "lazyrl.memory.scaling:UnitBoxScaler",
-    "lazyrl.model.dpn:DPN",
-    "lazyrl.model.dpn:MeanNext",
-    "lazyrl.model.estimators:GaussianBank",
-    "lazyrl.model.estimators:LogisticNode",
-    "lazyrl.model.features:FeatureProgram",
-    "lazyrl.model.graph:CompiledGraph",
-    "lazyrl.model.structure:Node",
-    "lazyrl.model.structure:Structure",
-    "lazyrl.planning.predecessors:Predecessors",
-    "lazyrl.planning.predecessors:PredecessorSampler",
-    "lazyrl.planning.candidates:RandomCandidates",
-    "lazyrl.planning.candidates:RunningGaussian",
-    "lazyrl.planning.base:Budget",
-    "lazyrl.planning.base:PlanStats",
-    "lazyrl.planning.planners:RandomPlanner",
-    "lazyrl.planning.planners:LookaheadPlanner",
-    "lazyrl.planning.queue:CellQueue",
-    "lazyrl.planning.sweeping:PrioritizedPlanner",
-    "lazyrl.planning.batches:PendingChanges",
-    "gymnasium.spaces.box:Box",
-)
-
-_BIT_GENERATORS: dict[str, type[np.random.BitGenerator]] = {
-    "PCG64": np.random.PCG64,
-    "PCG64DXSM": np.random.PCG64DXSM,
-    "MT19937": np.random.MT19937,
-    "Philox": np.random.Philox,
-    "SFC64": np.random.SFC64,
-}
-
-_classes: dict[str, type] | None = None
-_user_classes: dict[str, type] = {}
-_functions: dict[str, Callable[..., Any]] | None = None
-
-
-def class_name(cls: type) -> str:
-    """The name a class is saved under: ``"module:qualname"``."""
-    return f"{cls.__module__}:{cls.__qualname__}"
-
-
-def _resolve(spec: str) -> type:
-    module, _, attr = spec.partition(":")
-    obj: Any = importlib.import_module(module)
-    for part in attr.split("."):
-        obj = getattr(obj, part)
-    return obj
-
-
-def class_table() -> dict[str, type]:
-    """The classes a checkpoint may hold, by :func:`class_name` (lazyrl's own, then the
-    user's from :func:`register_checkpoint_class`)."""
-    global _classes
-    if _classes is None:
-        table = {}
-        for spec in _BUILTIN_CLASSES:
-            cls = _resolve(spec)
-            table[class_name(cls)] = cls
-        _classes = table
-    return {**_classes, **_user_classes}
-
-
-def register_checkpoint_class(cls: type) -> type:
-    """Allow objects of ``cls`` (a user's agent or component) in checkpoints.
-
-    They are saved and restored like lazyrl's own: their ``__dict__`` (or
-    ``__getstate__``/``__setstate__`` when the class defines them), which must hold only
-    what :mod:`lazyrl.checkpoint.state` can encode. Call it, in code, before saving or
-    loading; usable as a class decorator.
-    """
-    if not isinstance(cls, type):
-        raise TypeError(f"register_checkpoint_class takes a class, got {cls!r}")
-    _user_classes[class_name(cls)] = cls
-    return cls
-
-
-def function_table() -> dict[str, Callable[..., Any]]:
-    """The functions a checkpoint may refer to, by name: the operators, comparisons and
-    functions of feature expressions (:mod:`lazyrl.model.features`) and the kernels
-    (:mod:`lazyrl.memory.kernels`)."""
-    global _functions
-    if _functions is None:
-        from lazyrl.memory import kernels
-        from lazyrl.model import features
-
-        table: dict[str, Callable[..., Any]] = {}
-        for kind, ops in (("binary", features._BINARY), ("unary", features._UNARY),
-                          ("compare", features._COMPARE)):
-            for op, op_fn in ops.items():
-                table[f"{kind}:{op.__name__}"] = op_fn
-        for name, (fn, _, _) in features.FUNCTIONS.items():
-            table[f"feature:{name}"] = fn
-        for name, fn in kernels.KERNELS.items():
-            table[f"kernel:{name}"] = fn
-        for name, fn in kernels.KERNELS_SQ.items():
-            table[f"kernel_sq:{name}"] = fn
-        _functions = table
-    return _functions
-
-
-def _defines(cls: type, name: str) -> bool:
-    """Whether ``cls`` overrides ``object``'s ``name`` (``__getstate__``/``__setstate__``)."""
-    return getattr(cls, name, None) not in (None, getattr(object, name, None))
-
-
-def _check_dtype(dtype: np.dtype[Any], where: str) -> None:
-    if dtype.kind not in ALLOWED_DTYPE_KINDS or dtype.fields is not None or dtype.subdtype:
-        raise TypeError(f"{where}: dtype {dtype} cannot be saved (only bool, int, float)")
+__all__ = ["arrays_equal", "decode", "encode"]
 
 
 # -- encoding -------------------------------------------------------------------------
@@ -229,16 +92,16 @@ class _Encoder:
             node["items"] = [self.enc(v, f"{where} item") for v in obj]
             return node
         if t is np.ndarray:
-            _check_dtype(obj.dtype, where)
+            check_dtype(obj.dtype, where)
             node = self._node(obj, "array")
             node["i"] = len(self.arrays)
             self.arrays.append(obj)
             return node
         if isinstance(obj, np.generic):
-            _check_dtype(obj.dtype, where)
+            check_dtype(obj.dtype, where)
             return {"$": "scalar", "dtype": obj.dtype.str, "v": self.enc(obj.item(), where)}
         if isinstance(obj, np.dtype):
-            _check_dtype(obj, where)
+            check_dtype(obj, where)
             return {"$": "dtype", "v": obj.str}
         if t is slice:
             return {"$": "slice", "v": [self.enc(x, where) for x in (obj.start, obj.stop,
@@ -267,7 +130,7 @@ class _Encoder:
     def _generator(self, gen: np.random.Generator, where: str) -> dict[str, Any]:
         bg = gen.bit_generator
         bg_name = type(bg).__name__
-        if _BIT_GENERATORS.get(bg_name) is not type(bg):
+        if BIT_GENERATORS.get(bg_name) is not type(bg):
             raise TypeError(f"cannot save {where}: bit generator {bg_name} is not supported")
         node = self._node(gen, "generator")
         node["bit_generator"] = bg_name
@@ -284,7 +147,7 @@ class _Encoder:
             node["fields"] = [self.enc(v, f"{where}[{i}]") for i, v in enumerate(obj)]
             return node
         cls = type(obj)
-        state = obj.__getstate__() if _defines(cls, "__getstate__") else obj.__dict__
+        state = obj.__getstate__() if defines(cls, "__getstate__") else obj.__dict__
         if not isinstance(state, dict) or not all(isinstance(k, str) for k in state):
             raise TypeError(f"cannot save {where}: {name}'s state is not a dict of names")
         node["state"] = {k: self.enc(v, f"{where}.{k}") for k, v in state.items()}
@@ -385,7 +248,7 @@ class _Decoder:
             raise ValueError(f"array number {i!r} is invalid or used twice")
         self.used.add(i)
         arr = self.arrays[i]
-        _check_dtype(arr.dtype, f"array {i}")
+        check_dtype(arr.dtype, f"array {i}")
         return self._remember(node, arr)
 
     def _dtype(self, node: dict[str, Any]) -> np.dtype[Any]:
@@ -393,7 +256,7 @@ class _Decoder:
         if type(text) is not str or len(text) > 8:
             raise ValueError(f"bad dtype {text!r}")
         dtype = np.dtype(text)
-        _check_dtype(dtype, "a dtype")
+        check_dtype(dtype, "a dtype")
         return dtype
 
     def _scalar(self, node: dict[str, Any]) -> np.generic:
@@ -430,7 +293,7 @@ class _Decoder:
         return self._remember(node, seq)
 
     def _generator(self, node: dict[str, Any]) -> np.random.Generator:
-        cls = _BIT_GENERATORS.get(node["bit_generator"])
+        cls = BIT_GENERATORS.get(node["bit_generator"])
         if cls is None:
             raise ValueError(f"unknown bit generator {node['bit_generator']!r}")
         n = node["#"]
@@ -461,7 +324,7 @@ class _Decoder:
         if type(raw) is not dict:
             raise ValueError(f"{name}: state must be an object")
         state = {k: self.dec(v) for k, v in raw.items()}
-        if _defines(cls, "__setstate__"):
+        if defines(cls, "__setstate__"):
             obj.__setstate__(state)  # type: ignore[attr-defined]
         else:
             obj.__dict__.update(state)
