@@ -33,42 +33,41 @@ MAX_EXPRESSION_LENGTH = 2000
 """Longer expression strings are refused (the parser's recursion is not for hostile input)."""
 
 
-def _less(a: Any, b: Any) -> Any:
-    return np.less(a, b).astype(np.float64)
+def _indicator(compare: np.ufunc, name: str) -> Callable[[Any, Any], Any]:
+    """``compare(a, b)`` as 0/1 float64 (a comparison's value in a feature), as the
+    module-level function ``name``: pickle and the checkpoint tables find it by that name."""
+
+    def indicator(a: Any, b: Any) -> Any:
+        return compare(a, b).astype(np.float64)
+
+    indicator.__name__ = indicator.__qualname__ = name
+    return indicator
 
 
-def _less_equal(a: Any, b: Any) -> Any:
-    return np.less_equal(a, b).astype(np.float64)
+_less = _indicator(np.less, "_less")
+_less_equal = _indicator(np.less_equal, "_less_equal")
+_greater = _indicator(np.greater, "_greater")
+_greater_equal = _indicator(np.greater_equal, "_greater_equal")
+_equal = _indicator(np.equal, "_equal")
+_not_equal = _indicator(np.not_equal, "_not_equal")
 
 
-def _greater(a: Any, b: Any) -> Any:
-    return np.greater(a, b).astype(np.float64)
+def _fold(combine: np.ufunc, name: str) -> Callable[..., Any]:
+    """``combine`` folded over two or more arguments, elementwise (a feature's ``min`` and
+    ``max``), as the module-level function ``name``, likewise."""
+
+    def fold(*args: Any) -> Any:
+        out = args[0]
+        for a in args[1:]:
+            out = combine(out, a)
+        return out
+
+    fold.__name__ = fold.__qualname__ = name
+    return fold
 
 
-def _greater_equal(a: Any, b: Any) -> Any:
-    return np.greater_equal(a, b).astype(np.float64)
-
-
-def _equal(a: Any, b: Any) -> Any:
-    return np.equal(a, b).astype(np.float64)
-
-
-def _not_equal(a: Any, b: Any) -> Any:
-    return np.not_equal(a, b).astype(np.float64)
-
-
-def _min(*args: Any) -> Any:
-    out = args[0]
-    for a in args[1:]:
-        out = np.minimum(out, a)
-    return out
-
-
-def _max(*args: Any) -> Any:
-    out = args[0]
-    for a in args[1:]:
-        out = np.maximum(out, a)
-    return out
+_min = _fold(np.minimum, "_min")
+_max = _fold(np.maximum, "_max")
 
 
 # Module-level callables only, so compiled programs (and the DPN holding them) pickle.
