@@ -30,18 +30,11 @@ from typing import Any
 
 import numpy as np
 
+from lazyrl.experiments import config as cfg
 from lazyrl.experiments.analysis import Analysis, fmt, markdown_table
-from lazyrl.experiments.config import (
-    AgentConfig,
-    EnvConfig,
-    EvalConfig,
-    ExperimentConfig,
-    QuickConfig,
-    ReferenceConfig,
-)
 from lazyrl.experiments.runfiles import load_run
 
-ExperimentSource = ExperimentConfig | Callable[[], ExperimentConfig] | str
+ExperimentSource = cfg.ExperimentConfig | Callable[[], cfg.ExperimentConfig] | str
 AnalysisHook = Callable[[Path], Any]
 """An analysis: called with a run folder, it reads the folder's files and returns an
 :class:`~lazyrl.experiments.analysis.Analysis`, a ``(claims, markdown)`` pair or a dict with
@@ -110,7 +103,7 @@ def paper_experiments() -> list[str]:
     return [e.name for e in _EXPERIMENTS.values() if e.paper]
 
 
-def get_experiment(name: str) -> ExperimentConfig:
+def get_experiment(name: str) -> cfg.ExperimentConfig:
     """The config of the experiment registered as ``name``.
 
     Raises
@@ -127,8 +120,8 @@ def get_experiment(name: str) -> ExperimentConfig:
     if isinstance(source, str):
         module, _, attr = source.partition(":")
         source = getattr(importlib.import_module(module), attr)
-    config = source if isinstance(source, ExperimentConfig) else source()
-    if not isinstance(config, ExperimentConfig) or config.name != name:
+    config = source if isinstance(source, cfg.ExperimentConfig) else source()
+    if not isinstance(config, cfg.ExperimentConfig) or config.name != name:
         raise ValueError(f"experiment {name!r} resolved to {config!r}, not a config named {name!r}")
     return config
 
@@ -207,35 +200,35 @@ def figure1_starts() -> list[tuple[float, float]]:
     return out
 
 
-def references_config() -> ExperimentConfig:
+def references_config() -> cfg.ExperimentConfig:
     """Every reference agent and ``random`` on the five domains (5 seeds × 5 trials)."""
-    lqr = ReferenceConfig("lqr")
+    lqr, idm = cfg.ReferenceConfig("lqr"), cfg.ReferenceConfig("idm")
     cc_a, cc_b = "CartCenteringSmall-v0", "CartCentering-v0"
     envs = (
-        EnvConfig(
+        cfg.EnvConfig(
             "lazyrl/CartCenteringSmall-v0",
             start_states=tuple(figure1_starts()),
-            evaluation=EvalConfig(
+            evaluation=cfg.EvalConfig(
                 starts=((1.0, 0.0), (-1.0, 0.0), (0.5, 0.0), (-0.5, 0.0)), reference=lqr
             ),
         ),
-        EnvConfig(
+        cfg.EnvConfig(
             "lazyrl/CartCentering-v0",
-            evaluation=EvalConfig(
+            evaluation=cfg.EvalConfig(
                 starts=tuple((p, 0.0) for p in (1.5, -1.5, 1.0, -1.0, 0.5, -0.5)), reference=lqr
             ),
         ),
-        EnvConfig("lazyrl/CartPole-v0", evaluation=EvalConfig(reference=lqr)),
-        EnvConfig("lazyrl/LaneFollowing-v0", evaluation=EvalConfig(reference=lqr)),
-        EnvConfig("lazyrl/Tailgating-v0", evaluation=EvalConfig(reference=ReferenceConfig("idm"))),
+        cfg.EnvConfig("lazyrl/CartPole-v0", evaluation=cfg.EvalConfig(reference=lqr)),
+        cfg.EnvConfig("lazyrl/LaneFollowing-v0", evaluation=cfg.EvalConfig(reference=lqr)),
+        cfg.EnvConfig("lazyrl/Tailgating-v0", evaluation=cfg.EvalConfig(reference=idm)),
     )
     agents = (
-        AgentConfig("lqr", "lqr", envs=(cc_a, cc_b, "CartPole-v0", "LaneFollowing-v0")),
-        AgentConfig("idm", "idm", envs=("Tailgating-v0",)),
-        AgentConfig("time-gap", "time-gap", envs=("Tailgating-v0",)),
-        AgentConfig("random", "random"),
+        cfg.AgentConfig("lqr", "lqr", envs=(cc_a, cc_b, "CartPole-v0", "LaneFollowing-v0")),
+        cfg.AgentConfig("idm", "idm", envs=("Tailgating-v0",)),
+        cfg.AgentConfig("time-gap", "time-gap", envs=("Tailgating-v0",)),
+        cfg.AgentConfig("random", "random"),
     )
-    return ExperimentConfig(
+    return cfg.ExperimentConfig(
         name="references",
         description=(
             "Every reference controller and random actions on all five domains. "
@@ -252,7 +245,7 @@ def references_config() -> ExperimentConfig:
         seeds=5,
         eval_every=5,
         last_trials=5,
-        quick=QuickConfig(seeds=2, trials=2),
+        quick=cfg.QuickConfig(seeds=2, trials=2),
     )
 
 

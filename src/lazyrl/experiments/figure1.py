@@ -21,16 +21,9 @@ from typing import Any
 
 import numpy as np
 
+from lazyrl.experiments import config as cfg
 from lazyrl.experiments.analysis import Analysis, ci_text, fmt, markdown_table
 from lazyrl.experiments.catalog import figure1_starts
-from lazyrl.experiments.config import (
-    AgentConfig,
-    EnvConfig,
-    EvalConfig,
-    ExperimentConfig,
-    QuickConfig,
-    ReferenceConfig,
-)
 from lazyrl.experiments.runfiles import load_run
 from lazyrl.experiments.stats import matrix, mean_ci
 
@@ -45,22 +38,22 @@ SECOND_OUTER = (51, 60)
 SECOND_CYCLE = (51, 100)
 
 
-def config() -> ExperimentConfig:
+def config() -> cfg.ExperimentConfig:
     """The Figure 1 experiment: 3 agents × 10 seeds × 100 trials, plus the Δt ablation."""
     starts = tuple(figure1_starts())
-    lqr = ReferenceConfig("lqr")
-    evaluation = EvalConfig(
+    lqr = cfg.ReferenceConfig("lqr")
+    evaluation = cfg.EvalConfig(
         starts=((1.0, 0.0), (-1.0, 0.0), (0.5, 0.0), (-0.5, 0.0)), reference=lqr
     )
     envs = (
-        EnvConfig(
+        cfg.EnvConfig(
             "lazyrl/CartCenteringSmall-v0",
             label=MAIN_ENV,
             start_states=starts,
             evaluation=evaluation,
             reference_lines=(lqr,),
         ),
-        EnvConfig(
+        cfg.EnvConfig(
             "lazyrl/CartCenteringSmall-v0",
             kwargs={"dt": 0.05, "max_episode_steps": 200},
             label=FINE_ENV,
@@ -70,13 +63,13 @@ def config() -> ExperimentConfig:
         ),
     )
     agents = (
-        AgentConfig("nn-q", "nn-q", envs=(MAIN_ENV,)),
-        AgentConfig("kr-q", "kr-q", envs=(MAIN_ENV,)),
-        AgentConfig("lwr-q", "lwr-q", envs=(MAIN_ENV,)),
-        AgentConfig("kr-q@dt0.05", "kr-q", envs=(FINE_ENV,)),
-        AgentConfig("lwr-q@dt0.05", "lwr-q", envs=(FINE_ENV,)),
+        cfg.AgentConfig("nn-q", "nn-q", envs=(MAIN_ENV,)),
+        cfg.AgentConfig("kr-q", "kr-q", envs=(MAIN_ENV,)),
+        cfg.AgentConfig("lwr-q", "lwr-q", envs=(MAIN_ENV,)),
+        cfg.AgentConfig("kr-q@dt0.05", "kr-q", envs=(FINE_ENV,)),
+        cfg.AgentConfig("lwr-q@dt0.05", "lwr-q", envs=(FINE_ENV,)),
     )
-    return ExperimentConfig(
+    return cfg.ExperimentConfig(
         name="fig1-forgetting",
         description=(
             "Figure 1 (paper §2): SARSA with a neural network (nn-q), kernel regression (kr-q) and "
@@ -92,7 +85,7 @@ def config() -> ExperimentConfig:
         seeds=10,
         eval_every=10,
         last_trials=10,
-        quick=QuickConfig(seeds=3),
+        quick=cfg.QuickConfig(seeds=3),
     )
 
 

@@ -18,15 +18,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from lazyrl.agents.presets import EQUAL_BACKUPS, EQUAL_TIME
+from lazyrl.experiments import config as cfg
 from lazyrl.experiments.analysis import Analysis
-from lazyrl.experiments.config import (
-    AgentConfig,
-    EnvConfig,
-    EvalConfig,
-    ExperimentConfig,
-    QuickConfig,
-    ReferenceConfig,
-)
 from lazyrl.experiments.figure3_analysis import (
     CRASH_ALPHA,
     CRASH_MIN_SEEDS,
@@ -48,28 +41,28 @@ MS_PER_STEP = EQUAL_TIME["ms_per_step"]
 ``*-3ms`` presets; about what ps spends on 10 backups at this size)."""
 
 
-def _planners(budget_envs: tuple[str, ...] | None = None) -> tuple[AgentConfig, ...]:
+def _planners(budget_envs: tuple[str, ...] | None = None) -> tuple[cfg.AgentConfig, ...]:
     """kr-q and the three planners at the equal budget (``ps-10``, ``dyna-10``,
     ``lookahead-10``: :data:`lazyrl.agents.presets.EQUAL_BACKUPS`)."""
     return (
-        AgentConfig("kr-q", "kr-q", envs=budget_envs),
-        *(AgentConfig(name, f"{name}-10", envs=budget_envs)
+        cfg.AgentConfig("kr-q", "kr-q", envs=budget_envs),
+        *(cfg.AgentConfig(name, f"{name}-10", envs=budget_envs)
           for name in ("ps", "dyna", "lookahead")),
     )
 
 
-def config() -> ExperimentConfig:
+def config() -> cfg.ExperimentConfig:
     """Figure 3: eight agents × 10 seeds × 100 trials on CC-B, greedy-evaluated."""
-    lqr = ReferenceConfig("lqr")
+    lqr = cfg.ReferenceConfig("lqr")
     starts = tuple((p, 0.0) for p in (1.5, -1.5, 1.0, -1.0, 0.5, -0.5))
     agents = (
         *_planners(),
-        AgentConfig(f"ps@{MS_PER_STEP:g}ms", "ps-3ms"),
-        AgentConfig(f"dyna@{MS_PER_STEP:g}ms", "dyna-3ms"),
-        AgentConfig("ps-100", "ps-100"),
-        AgentConfig("dyna-100", "dyna-100"),
+        cfg.AgentConfig(f"ps@{MS_PER_STEP:g}ms", "ps-3ms"),
+        cfg.AgentConfig(f"dyna@{MS_PER_STEP:g}ms", "dyna-3ms"),
+        cfg.AgentConfig("ps-100", "ps-100"),
+        cfg.AgentConfig("dyna-100", "dyna-100"),
     )
-    return ExperimentConfig(
+    return cfg.ExperimentConfig(
         name="fig3-prioritized-sweeping",
         description=(
             "Figure 3 (paper §5): prioritized sweeping (ps, 10 backups per real step) against "
@@ -83,10 +76,10 @@ def config() -> ExperimentConfig:
             "gives the normalized score (R − R_zero)/(R_lqr − R_zero)."
         ),
         envs=(
-            EnvConfig(
+            cfg.EnvConfig(
                 "lazyrl/CartCentering-v0",
                 label=CC_B,
-                evaluation=EvalConfig(starts=starts, reference=lqr),
+                evaluation=cfg.EvalConfig(starts=starts, reference=lqr),
                 reference_lines=(lqr,),
             ),
         ),
@@ -96,33 +89,33 @@ def config() -> ExperimentConfig:
         eval_every=5,
         eval_first=20,
         last_trials=20,
-        quick=QuickConfig(seeds=3, trials=30),
+        quick=cfg.QuickConfig(seeds=3, trials=30),
     )
 
 
-def domains_config() -> ExperimentConfig:
+def domains_config() -> cfg.ExperimentConfig:
     """The same agents on cart-pole (100 trials), lane following (50) and tailgating (30)."""
     envs = (
-        EnvConfig(
+        cfg.EnvConfig(
             "lazyrl/CartPole-v0",
             trials=100,
-            evaluation=EvalConfig(reference=ReferenceConfig("lqr")),
-            reference_lines=(ReferenceConfig("lqr"),),
+            evaluation=cfg.EvalConfig(reference=cfg.ReferenceConfig("lqr")),
+            reference_lines=(cfg.ReferenceConfig("lqr"),),
         ),
-        EnvConfig(
+        cfg.EnvConfig(
             "lazyrl/LaneFollowing-v0",
             trials=50,
-            evaluation=EvalConfig(reference=ReferenceConfig("lqr")),
-            reference_lines=(ReferenceConfig("lqr"),),
+            evaluation=cfg.EvalConfig(reference=cfg.ReferenceConfig("lqr")),
+            reference_lines=(cfg.ReferenceConfig("lqr"),),
         ),
-        EnvConfig(
+        cfg.EnvConfig(
             "lazyrl/Tailgating-v0",
             trials=30,
-            evaluation=EvalConfig(reference=ReferenceConfig("idm")),
-            reference_lines=(ReferenceConfig("idm"),),
+            evaluation=cfg.EvalConfig(reference=cfg.ReferenceConfig("idm")),
+            reference_lines=(cfg.ReferenceConfig("idm"),),
         ),
     )
-    return ExperimentConfig(
+    return cfg.ExperimentConfig(
         name="domains",
         description=(
             "The Figure 3 agents (kr-q, ps, dyna, lookahead; 10 backups per real step) on "
@@ -137,7 +130,7 @@ def domains_config() -> ExperimentConfig:
         seeds=10,
         eval_every=10,
         last_trials=5,
-        quick=QuickConfig(seeds=2, trial_fraction=0.1),
+        quick=cfg.QuickConfig(seeds=2, trial_fraction=0.1),
     )
 
 
