@@ -12,6 +12,7 @@ from gymnasium.utils.env_checker import check_env
 import lazyrl
 from lazyrl.agents.reference import LQRAgent
 from lazyrl.envs.lane_following import (
+    LaneFollowingConstants,
     LaneFollowingEnv,
     LaneKeepingLaw,
     Road,
@@ -98,7 +99,7 @@ def test_step_matches_pure_transition_and_reward() -> None:
         u = rng.uniform(-0.03, 0.03, size=1)
         state = env._x.copy()  # the float64 state behind the float32 observation
         kappa = env._road.curvature(info["s"])
-        expected, ds = transition(state, u, kappa, dt=0.1, v=25.0, L=2.7)
+        expected, ds = transition(state, u, kappa, LaneFollowingConstants())
         s_before = info["s"]
         obs, r, term, _, info = env.step(u)
         np.testing.assert_allclose(env._x, expected, rtol=0, atol=1e-15)
@@ -110,15 +111,22 @@ def test_step_matches_pure_transition_and_reward() -> None:
             break
 
 
+def test_env_constants_are_its_arguments_and_default_to_the_domains() -> None:
+    assert LaneFollowingEnv().constants == LaneFollowingConstants()
+    env = LaneFollowingEnv(dt=0.05, speed=20.0, steering_lag=True, tau_delta=0.3)
+    assert env.constants == LaneFollowingConstants(dt=0.05, speed=20.0, tau_delta=0.3)
+
+
 def test_transition_batched_equals_looped() -> None:
     rng = np.random.default_rng(2)
     for n, tau in ((2, None), (3, 0.2)):
         states = rng.normal(0, [0.5, 0.05, 0.02][:n], size=(20, n))
         actions = rng.uniform(-0.03, 0.03, size=(20, 1))
         kappas = rng.uniform(-1 / 300, 1 / 300, size=20)
-        batch, ds = transition(states, actions, kappas, tau_delta=tau)
+        constants = LaneFollowingConstants(tau_delta=tau)
+        batch, ds = transition(states, actions, kappas, constants)
         for i in range(20):
-            one, ds_one = transition(states[i], actions[i], kappas[i], tau_delta=tau)
+            one, ds_one = transition(states[i], actions[i], kappas[i], constants)
             np.testing.assert_allclose(batch[i], one, rtol=1e-15)
             assert ds[i] == pytest.approx(ds_one)
     with pytest.raises(ValueError, match="tau_delta"):
@@ -224,7 +232,7 @@ def test_lqr_gain_matches_riccati_iteration_and_spec() -> None:
         p = q + a.T @ p @ (a - b @ k)
     np.testing.assert_allclose(lqr_gain(), k[0], rtol=1e-8)
     np.testing.assert_allclose(lqr_gain(), [0.068, 0.696], atol=1e-3)  # docs/domains.md §4.7
-    k3 = lqr_gain(tau_delta=0.2)
+    k3 = lqr_gain(LaneFollowingConstants(tau_delta=0.2))
     a3 = np.array([[1, 2.5, 0], [0, 1, 2.5 / 2.7], [0, 0, 0.5]]) - np.array([[0], [0], [0.5]]) * k3
     assert np.max(np.abs(np.linalg.eigvals(a3))) < 1
 

@@ -9,20 +9,12 @@ from numpy.typing import ArrayLike
 
 from lazyrl._validation import check_discount
 from lazyrl.envs.control import discrete_lqr, unwrapped_env
+from lazyrl.envs.lane_following.dynamics import DEFAULTS, LaneFollowingConstants
 from lazyrl.envs.lane_following.env import LaneFollowingEnv
 from lazyrl.types import FloatArray
 
 
-def lqr_gain(
-    *,
-    dt: float = 0.1,
-    v: float = 25.0,
-    L: float = 2.7,
-    u_max: float = 0.03,
-    control_weight: float = 0.1,
-    tau_delta: float | None = None,
-    gamma: float = 1.0,
-) -> FloatArray:
+def lqr_gain(constants: LaneFollowingConstants = DEFAULTS, gamma: float = 1.0) -> FloatArray:
     """Discrete LQR gain on the Euler-linearised error model (docs/domains.md §4.7).
 
     About the feed-forward steering δ_ff = atan(Lκ) (and κ ≈ 0 for the gain):
@@ -30,11 +22,20 @@ def lqr_gain(
     ``δ̃' = (1 − Δt/τ)δ̃ + (Δt/τ)ũ``; weights from the reward, Q = diag(Δt, 0[, 0]),
     R = w·Δt/u_max²; discounted through :func:`~lazyrl.envs.control.discrete_lqr`.
 
+    Parameters
+    ----------
+    constants : LaneFollowingConstants
+        Δt, v, L, u_max, w and τ_δ (``None``: no steering lag, a gain of two entries).
+    gamma : float
+        Discount of the LQR objective.
+
     Returns
     -------
     K : ndarray, shape (2,) or (3,)
         ``u = δ_ff − K·x̃`` on (e_y, e_ψ[, δ − δ_ff]); K ≈ [0.068, 0.696] by default.
     """
+    c = constants
+    dt, v, L, tau_delta = c.dt, c.speed, c.wheelbase, c.tau_delta
     if tau_delta is None:
         a = np.array([[1.0, v * dt], [0.0, 1.0]])
         b = np.array([[0.0], [v * dt / L]])
@@ -43,7 +44,7 @@ def lqr_gain(
         b = np.array([[0.0], [0.0], [dt / tau_delta]])
     q = np.zeros((a.shape[0], a.shape[0]))
     q[0, 0] = dt
-    r = np.array([[control_weight * dt / u_max**2]])
+    r = np.array([[c.control_weight * dt / c.u_max**2]])
     return discrete_lqr(a, b, q, r, gamma)[0][0]
 
 
@@ -91,13 +92,5 @@ def lqr_controller(env: gym.Env, gamma: float = 1.0) -> LaneKeepingLaw:
         If ``env`` is not a lane-following env.
     """
     base = unwrapped_env(env, LaneFollowingEnv, "lane_following.lqr_controller")
-    gain = lqr_gain(
-        dt=base.dt,
-        v=base.speed,
-        L=base.wheelbase,
-        u_max=base.u_max,
-        control_weight=base.control_weight,
-        tau_delta=base.tau_delta if base.steering_lag else None,
-        gamma=check_discount(gamma),
-    )
+    gain = lqr_gain(base.constants, check_discount(gamma))
     return LaneKeepingLaw(gain, base.wheelbase)

@@ -1,10 +1,13 @@
 """The lane-following dynamics as pure functions (docs/domains.md §4.3, §4.5).
 
 A kinematic bicycle at constant speed in road (Frenet) coordinates, explicit Euler; the
-env adds the process noise and the road (:mod:`lazyrl.envs.lane_following.road`).
+env adds the process noise and the road (:mod:`lazyrl.envs.lane_following.road`). The
+constants the functions share travel together as one :class:`LaneFollowingConstants`.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -12,15 +15,50 @@ from numpy.typing import ArrayLike
 from lazyrl.types import FloatArray
 
 
+@dataclass(frozen=True)
+class LaneFollowingConstants:
+    """The car's and the reward's constants that :func:`transition`, :func:`reward` and the
+    LQR gain share (docs/domains.md §4.3, §4.5, §4.7).
+
+    The defaults are :class:`~lazyrl.envs.lane_following.env.LaneFollowingEnv`'s (its
+    signature reads them from :data:`DEFAULTS`); an env's own are its ``constants``.
+
+    Attributes
+    ----------
+    dt : float
+        Decision and Euler step Δt [s].
+    speed : float
+        Constant forward speed v [m/s].
+    wheelbase : float
+        Wheelbase L [m].
+    u_max : float
+        Steering bound [rad].
+    tau_delta : float or None
+        Time constant τ_δ [s] of the steering lag; ``None``: no lag, δ = u.
+    control_weight : float
+        Weight w on (u/u_max)² in the reward.
+    departure_penalty : float
+        Subtracted on the step that leaves the lane.
+    """
+
+    dt: float = 0.1
+    speed: float = 25.0
+    wheelbase: float = 2.7
+    u_max: float = 0.03
+    tau_delta: float | None = None
+    control_weight: float = 0.1
+    departure_penalty: float = 50.0
+
+
+DEFAULTS = LaneFollowingConstants()
+"""The domain's constants as docs/domains.md §4 gives them (no steering lag)."""
+
+
 def transition(
     state: ArrayLike,
     action: ArrayLike,
     kappa: ArrayLike,
-    *,
-    dt: float = 0.1,
-    v: float = 25.0,
-    L: float = 2.7,
-    tau_delta: float | None = None,
+    constants: LaneFollowingConstants = DEFAULTS,
 ) -> tuple[FloatArray, FloatArray]:
     """One explicit-Euler step of the Frenet kinematic bicycle, without noise
     (docs/domains.md §4.3).
@@ -39,10 +77,8 @@ def transition(
         Steering command u [rad] (already clipped).
     kappa : array_like, shape (...)
         Road curvature at the car [1/m].
-    dt, v, L : float
-        Time step [s], speed [m/s], wheelbase [m].
-    tau_delta : float or None
-        Steering time constant [s]; required exactly when ``state`` holds δ.
+    constants : LaneFollowingConstants
+        Δt, v, L and τ_δ; ``tau_delta`` is given exactly when ``state`` holds δ.
 
     Returns
     -------
@@ -53,6 +89,7 @@ def transition(
     x = np.asarray(state, dtype=np.float64)
     u = np.asarray(action, dtype=np.float64)[..., 0]
     k = np.asarray(kappa, dtype=np.float64)
+    dt, v, L, tau_delta = constants.dt, constants.speed, constants.wheelbase, constants.tau_delta
     if (x.shape[-1] == 3) != (tau_delta is not None):
         raise ValueError("tau_delta must be given exactly when state holds the steering angle")
     e_y, e_psi = x[..., 0], x[..., 1]
@@ -68,21 +105,19 @@ def reward(
     state: ArrayLike,
     action: ArrayLike,
     departed: ArrayLike,
-    *,
-    dt: float = 0.1,
-    u_max: float = 0.03,
-    control_weight: float = 0.1,
-    departure_penalty: float = 50.0,
+    constants: LaneFollowingConstants = DEFAULTS,
 ) -> FloatArray:
     """``−(e_y² + w·(u/u_max)²)·Δt − penalty·departed`` (docs/domains.md §1.4, §4.5).
 
     ``state`` (..., ≥1) is the state *before* the step (e_y first), ``action`` (..., 1)
-    the clipped command and ``departed`` (...) the failure flag of the step's outcome.
+    the clipped command and ``departed`` (...) the failure flag of the step's outcome;
+    Δt, u_max, w and the penalty come from ``constants``.
     """
+    c = constants
     e_y = np.asarray(state, dtype=np.float64)[..., 0]
     u = np.asarray(action, dtype=np.float64)[..., 0]
-    cost = (e_y**2 + control_weight * (u / u_max) ** 2) * dt
-    return -cost - departure_penalty * np.asarray(departed, dtype=np.float64)
+    cost = (e_y**2 + c.control_weight * (u / c.u_max) ** 2) * c.dt
+    return -cost - c.departure_penalty * np.asarray(departed, dtype=np.float64)
 
 
 def terminal(state: ArrayLike, lane_half_width: float = 1.83) -> np.ndarray:

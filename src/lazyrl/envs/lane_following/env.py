@@ -15,7 +15,13 @@ import numpy as np
 
 from lazyrl._validation import check_bool, check_choice, check_positive, check_range
 from lazyrl.envs._base import LazyEnv
-from lazyrl.envs.lane_following.dynamics import reward, terminal, transition
+from lazyrl.envs.lane_following.dynamics import (
+    DEFAULTS,
+    LaneFollowingConstants,
+    reward,
+    terminal,
+    transition,
+)
 from lazyrl.envs.lane_following.road import (
     ARC_LENGTH,
     CLOTHOID_LENGTH,
@@ -116,10 +122,10 @@ class LaneFollowingEnv(LazyEnv):
         self,
         render_mode: str | None = None,
         *,
-        dt: float = 0.1,
-        speed: float = 25.0,
-        wheelbase: float = 2.7,
-        u_max: float = 0.03,
+        dt: float = DEFAULTS.dt,
+        speed: float = DEFAULTS.speed,
+        wheelbase: float = DEFAULTS.wheelbase,
+        u_max: float = DEFAULTS.u_max,
         lane_width: float = 3.66,
         steering_lag: bool = False,
         tau_delta: float = 0.2,
@@ -127,8 +133,8 @@ class LaneFollowingEnv(LazyEnv):
         noise_e_y: float = 0.02,
         noise_e_psi: float = 0.002,
         measurement_noise: float = 0.0,
-        control_weight: float = 0.1,
-        departure_penalty: float = 50.0,
+        control_weight: float = DEFAULTS.control_weight,
+        departure_penalty: float = DEFAULTS.departure_penalty,
         preview_time: float = 1.0,
         road: str = "random",
         straight_length: tuple[float, float] = STRAIGHT_LENGTH,
@@ -182,6 +188,12 @@ class LaneFollowingEnv(LazyEnv):
             raise ValueError(
                 f"start_e_y {start_e_y} lies outside the lane (half width {self.lane_half_width})"
             )
+        # what the dynamics, the reward and the LQR gain read
+        self.constants = LaneFollowingConstants(
+            dt=self.dt, speed=self.speed, wheelbase=self.wheelbase, u_max=self.u_max,
+            tau_delta=self.tau_delta if self.steering_lag else None,
+            control_weight=self.control_weight, departure_penalty=self.departure_penalty,
+        )
         if self.steering_lag:
             # state_names is a ClassVar of LazyEnv; the lag variant extends it per instance
             self.__dict__["state_names"] = (*type(self).state_names, "delta")
@@ -249,13 +261,8 @@ class LaneFollowingEnv(LazyEnv):
         self._check_running()
         u = self._clip_action(action)
         kappa = self._road.curvature(self._s)
-        tau = self.tau_delta if self.steering_lag else None
-        r_cost = reward(
-            self._x, u, False, dt=self.dt, u_max=self.u_max, control_weight=self.control_weight
-        )
-        x, ds = transition(
-            self._x, u, kappa, dt=self.dt, v=self.speed, L=self.wheelbase, tau_delta=tau
-        )
+        r_cost = reward(self._x, u, False, self.constants)  # the penalty follows the noise
+        x, ds = transition(self._x, u, kappa, self.constants)
         if self.noise:
             x[0] += self.np_random.normal(0.0, self.noise_e_y)
             x[1] += self.np_random.normal(0.0, self.noise_e_psi)
