@@ -15,6 +15,7 @@ import lazyrl
 from lazyrl.agents.reference import IDMAgent, TimeGapAgent
 from lazyrl.envs.tailgating import (
     IDMLaw,
+    TailgatingConstants,
     TailgatingEnv,
     TimeGapLaw,
     idm_acceleration,
@@ -148,12 +149,22 @@ def test_pure_functions() -> None:
     nxt = transition([10.0, 0.3, 1.0], [-6.0], 0.0)
     assert nxt[0] == pytest.approx(10.0 + 1.3 * 0.1 - 0.3**2 / 12)
     # clipped at v_max
-    nxt = transition([10.0, 33.2, 0.0], [2.0], 0.0, v_max=33.3)
+    nxt = transition([10.0, 33.2, 0.0], [2.0], 0.0, TailgatingConstants(v_max=33.3))
     ego = 33.2 * 0.05 + 0.5 * 2.0 * 0.05**2 + 33.3 * 0.05  # ramp to v_max at t = 0.05 s
     assert nxt[1] == 33.3 and nxt[0] == pytest.approx(10.0 + 33.2 * 0.1 - ego)
     assert terminal([0.0, 1.0, 0.0]) and not terminal([1e-9, 1.0, 0.0])
     assert reward([22.0, 10.0, 0.0], False) == pytest.approx(10 / 33.3)
     assert reward([11.0, 10.0, 0.0], True) == pytest.approx(10 / 33.3 - 2.5 - 100)
+
+
+def test_env_constants_are_its_arguments_and_default_to_the_domains() -> None:
+    assert TailgatingEnv().constants == TailgatingConstants()
+    env = TailgatingEnv(dt=0.2, v_max=30.0, h_safe=1.5, lead_accel_limits=(-3.0, 1.0))
+    assert env.constants == TailgatingConstants(
+        dt=0.2, v_max=30.0, h_safe=1.5, lead_accel_limits=(-3.0, 1.0)
+    )
+    law, env = IDMLaw(), TailgatingEnv()
+    assert (law.v0, law.s0) == (env.v_max, env.s0)  # the IDM defaults follow the domain's
 
 
 def test_transition_batched_equals_looped() -> None:

@@ -3,7 +3,8 @@ laws (docs/domains.md §5).
 
 * :mod:`~lazyrl.envs.tailgating.dynamics` — the two-car kinematics as pure functions
   (:func:`transition`, :func:`reward`, :func:`terminal`, :func:`safe_distance`,
-  :func:`lead_acceleration`);
+  :func:`lead_acceleration`) and the constants they share (:class:`TailgatingConstants`,
+  :data:`DEFAULTS`);
 * :mod:`~lazyrl.envs.tailgating.env` — :class:`TailgatingEnv`;
 * :mod:`~lazyrl.envs.tailgating.control` — the Intelligent Driver Model
   (:func:`idm_acceleration`, :class:`IDMLaw`, :func:`idm_controller`) and the
@@ -21,6 +22,8 @@ from lazyrl.envs.tailgating.control import (
     time_gap_controller,
 )
 from lazyrl.envs.tailgating.dynamics import (
+    DEFAULTS,
+    TailgatingConstants,
     lead_acceleration,
     reward,
     safe_distance,
@@ -30,7 +33,9 @@ from lazyrl.envs.tailgating.dynamics import (
 from lazyrl.envs.tailgating.env import TailgatingEnv
 
 __all__ = [
+    "DEFAULTS",
     "IDMLaw",
+    "TailgatingConstants",
     "TailgatingEnv",
     "TimeGapLaw",
     "idm_acceleration",

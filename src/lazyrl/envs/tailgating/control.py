@@ -8,43 +8,43 @@ agents wrap them.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike
 
 from lazyrl._validation import check_positive
 from lazyrl.envs.control import unwrapped_env
-from lazyrl.envs.tailgating.dynamics import safe_distance
+from lazyrl.envs.tailgating.dynamics import DEFAULTS, safe_distance
 from lazyrl.envs.tailgating.env import TailgatingEnv
 from lazyrl.types import FloatArray
 
 
-def idm_acceleration(
-    state: ArrayLike,
-    *,
-    T: float = 2.0,
-    v0: float = 33.3,
-    a_max: float = 1.5,
-    b: float = 2.0,
-    delta: float = 4.0,
-    s0: float = 2.0,
-) -> FloatArray:
+def idm_acceleration(state: ArrayLike, law: IDMLaw | None = None) -> FloatArray:
     """The Intelligent Driver Model (Treiber, Hennecke & Helbing 2000; docs/domains.md §5.7).
 
     .. math:: a = a_{max}[1 - (v/v_0)^\\delta - (s^*/g)^2],\\quad
               s^* = s_0 + \\max(0, vT + v\\,\\Delta v_{IDM} / (2\\sqrt{a_{max} b}))
 
     with IDM's own ``Δv_IDM = v − v_L = −dv``. ``state`` (..., 3) is (g, v, dv); the gap
-    is floored at 1 cm so a touching car brakes as hard as it can.
+    is floored at 1 cm so a touching car brakes as hard as it can. The parameters are
+    ``law``'s (default :class:`IDMLaw`'s: the defaults of :func:`idm_controller` on the
+    default env).
     """
+    p = IDMLaw() if law is None else law
     x = np.asarray(state, dtype=np.float64)
     g, v, dv = x[..., 0], x[..., 1], x[..., 2]
-    s_star = s0 + np.maximum(0.0, v * T + v * (-dv) / (2.0 * np.sqrt(a_max * b)))
-    return a_max * (1.0 - (v / v0) ** delta - (s_star / np.maximum(g, 0.01)) ** 2)
+    s_star = p.s0 + np.maximum(0.0, v * p.T + v * (-dv) / (2.0 * np.sqrt(p.a_max * p.b)))
+    return p.a_max * (1.0 - (v / p.v0) ** p.delta - (s_star / np.maximum(g, 0.01)) ** 2)
 
 
+@dataclass(eq=False)  # a law compares by identity, as before it held its parameters
 class IDMLaw:
     """:func:`idm_acceleration` with fixed parameters, as a law ``obs -> (a,)`` (unclipped).
+
+    Its fields are IDM's parameters, and their defaults are the ones of
+    :func:`idm_controller` (which reads them from here) with the domain's v_max and s₀.
 
     Parameters
     ----------
@@ -54,30 +54,32 @@ class IDMLaw:
         Jam distance [m] (≥ 0).
     """
 
-    def __init__(
-        self, T: float, a_max: float, b: float, delta: float, v0: float, s0: float
-    ) -> None:
-        self.T = check_positive(T, "T")
-        self.a_max = check_positive(a_max, "a_max")
-        self.b = check_positive(b, "b")
-        self.delta = check_positive(delta, "delta")
-        self.v0 = check_positive(v0, "v0")
-        self.s0 = check_positive(s0, "s0", allow_zero=True)
+    T: float = 2.0
+    a_max: float = 1.5
+    b: float = 2.0
+    delta: float = 4.0
+    v0: float = DEFAULTS.v_max
+    s0: float = DEFAULTS.s0
+
+    def __post_init__(self) -> None:
+        self.T = check_positive(self.T, "T")
+        self.a_max = check_positive(self.a_max, "a_max")
+        self.b = check_positive(self.b, "b")
+        self.delta = check_positive(self.delta, "delta")
+        self.v0 = check_positive(self.v0, "v0")
+        self.s0 = check_positive(self.s0, "s0", allow_zero=True)
 
     def __call__(self, obs: FloatArray) -> FloatArray:
         """The ego acceleration for ``obs = (g, v, dv)``."""
-        a = idm_acceleration(
-            obs, T=self.T, v0=self.v0, a_max=self.a_max, b=self.b, delta=self.delta, s0=self.s0
-        )
-        return np.atleast_1d(a)
+        return np.atleast_1d(idm_acceleration(obs, self))
 
 
 def idm_controller(
     env: gym.Env,
-    T: float = 2.0,
-    a_max: float = 1.5,
-    b: float = 2.0,
-    delta: float = 4.0,
+    T: float = IDMLaw.T,
+    a_max: float = IDMLaw.a_max,
+    b: float = IDMLaw.b,
+    delta: float = IDMLaw.delta,
     v0: float | None = None,
     s0: float | None = None,
 ) -> IDMLaw:

@@ -13,15 +13,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+import lazyrl.envs.tailgating.dynamics as dyn
 from lazyrl._validation import check_choice, check_positive, check_range, check_real, describe
 from lazyrl.envs._base import LazyEnv
-from lazyrl.envs.tailgating.dynamics import (
-    lead_acceleration,
-    reward,
-    safe_distance,
-    terminal,
-    transition,
-)
 
 
 def _bracket(value: Any, name: str) -> tuple[float, float]:
@@ -73,15 +67,15 @@ class TailgatingEnv(LazyEnv):
     ## Transition Dynamics
 
     Δt = 0.1 s, both cars at constant acceleration over the step, speeds clipped to
-    [0, v_max] and positions integrating the clipped speeds (:func:`transition`);
+    [0, v_max] and positions integrating the clipped speeds (:func:`~.dynamics.transition`);
     ``a_L = clip(0.73·(1 − (v_L/v_L*)⁴), −4, 1.5)``, or −6 while braking
-    (:func:`lead_acceleration`). A braking event starts with per-step probability
+    (:func:`~.dynamics.lead_acceleration`). A braking event starts with per-step probability
     ``1 − exp(−0.02·Δt)`` when none is running.
 
     ## Reward
 
     ``r = v/v_max − 5·max(0, 1 − g/d_safe(v)) − 100·collision`` on the state before the
-    step, with ``d_safe(v) = 2 + 2.0·v`` (:func:`reward`, docs/domains.md §1.4, §5.5).
+    step, with ``d_safe(v) = 2 + 2.0·v`` (:func:`~.dynamics.reward`, docs/domains.md §1.4, §5.5).
     ``info["tailgating"]`` flags that this step's state was inside d_safe (the steps the
     reward penalises), ``info["lead_braking"]`` a braking event during the step.
 
@@ -121,21 +115,21 @@ class TailgatingEnv(LazyEnv):
         self,
         render_mode: str | None = None,
         *,
-        dt: float = 0.1,
-        v_max: float = 33.3,
+        dt: float = dyn.DEFAULTS.dt,
+        v_max: float = dyn.DEFAULTS.v_max,
         a_min: float = -6.0,
         a_max: float = 2.0,
         car_length: float = 5.0,
-        s0: float = 2.0,
-        h_safe: float = 2.0,
-        tailgating_weight: float = 5.0,
-        collision_penalty: float = 100.0,
+        s0: float = dyn.DEFAULTS.s0,
+        h_safe: float = dyn.DEFAULTS.h_safe,
+        tailgating_weight: float = dyn.DEFAULTS.tailgating_weight,
+        collision_penalty: float = dyn.DEFAULTS.collision_penalty,
         lead_speed_range: tuple[float, float] = (15.0, 30.0),
         lead_resample_time: tuple[float, float] = (5.0, 20.0),
-        lead_accel: float = 0.73,
-        lead_accel_limits: tuple[float, float] = (-4.0, 1.5),
+        lead_accel: float = dyn.DEFAULTS.lead_accel,
+        lead_accel_limits: tuple[float, float] = dyn.DEFAULTS.lead_accel_limits,
         braking_rate: float = 0.02,
-        braking_decel: float = -6.0,
+        braking_decel: float = dyn.DEFAULTS.braking_decel,
         braking_duration: tuple[float, float] = (1.0, 3.0),
         start_speed: tuple[float, float] = (20.0, 28.0),
         start_gap_factor: tuple[float, float] = (1.0, 2.0),
@@ -171,6 +165,13 @@ class TailgatingEnv(LazyEnv):
         self.max_gap = check_positive(max_gap, "max_gap")  # range of the gap sensor [m]
         if self.lead_speed_range[1] > self.v_max or self.start_speed[1] > self.v_max:
             raise ValueError("lead_speed_range and start_speed must not exceed v_max")
+        # what the dynamics and the reward read
+        self.constants = dyn.TailgatingConstants(
+            dt=self.dt, v_max=self.v_max, lead_accel=self.lead_accel,
+            lead_accel_limits=self.lead_accel_limits, braking_decel=self.braking_decel,
+            s0=self.s0, h_safe=self.h_safe, tailgating_weight=self.tailgating_weight,
+            collision_penalty=self.collision_penalty,
+        )
         # per-step probability of a braking event: a Poisson process of rate braking_rate
         self.braking_probability = 1.0 - float(np.exp(-self.braking_rate * self.dt))
 
@@ -233,28 +234,13 @@ class TailgatingEnv(LazyEnv):
         braking = self._braking_left > 0
         v_lead = self._x[1] + self._x[2]
         self._lead_a = float(
-            lead_acceleration(
-                v_lead,
-                self._lead_desired,
-                braking,
-                accel=self.lead_accel,
-                limits=self.lead_accel_limits,
-                braking_decel=self.braking_decel,
-            )
+            dyn.lead_acceleration(v_lead, self._lead_desired, braking, self.constants)
         )
-        x_next = transition(self._x, a, self._lead_a, dt=self.dt, v_max=self.v_max)
-        collided = bool(terminal(x_next))
+        x_next = dyn.transition(self._x, a, self._lead_a, self.constants)
+        collided = bool(dyn.terminal(x_next))
         self._running = not collided
         tailgating = bool(self._x[0] < self.safe_distance(self._x[1]))
-        r = reward(
-            self._x,
-            collided,
-            v_max=self.v_max,
-            s0=self.s0,
-            h_safe=self.h_safe,
-            tailgating_weight=self.tailgating_weight,
-            collision_penalty=self.collision_penalty,
-        )
+        r = dyn.reward(self._x, collided, self.constants)
         self._x = x_next
         self._braking_left = max(0.0, self._braking_left - self.dt)
         self._resample_left -= self.dt
@@ -268,7 +254,7 @@ class TailgatingEnv(LazyEnv):
 
     def safe_distance(self, v: float) -> float:
         """``d_safe(v)`` with this env's s₀ and h_safe [m]."""
-        return float(safe_distance(v, self.s0, self.h_safe))
+        return float(dyn.safe_distance(v, self.s0, self.h_safe))
 
     # -- internals ------------------------------------------------------------------------
 
