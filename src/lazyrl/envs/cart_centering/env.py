@@ -10,6 +10,7 @@ brought to rest at the origin. The paper's Figure 1 uses the small world
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -21,6 +22,7 @@ from lazyrl.envs.cart_centering.dynamics import in_world, reward, terminal, tran
 from lazyrl.types import FloatArray
 
 
+@dataclass(eq=False, repr=False)  # an env compares by identity and keeps Gymnasium's repr
 class CartCenteringEnv(LazyEnv):
     """Cart-centering, the paper's "second" problem of Figure 3 (CC-B).
 
@@ -101,26 +103,26 @@ class CartCenteringEnv(LazyEnv):
     events = ("out_of_world",)
     failure_events = ("out_of_world",)
 
-    def __init__(
-        self,
-        dt: float = 0.5,
-        p_max: float = 2.0,
-        v_max: float = 2.0,
-        a_max: float = 1.0,
-        exit_penalty: float = 50.0,
-        start_p_max: float = 1.5,
-        render_mode: str | None = None,
-    ) -> None:
-        self.dt = check_positive(dt, "dt")  # control interval Δt [s]
-        self.p_max = check_positive(p_max, "p_max")  # world: |x| ≤ p_max [m]
-        self.v_max = check_positive(v_max, "v_max")  # world: |v| ≤ v_max [m/s]
-        self.a_max = check_positive(a_max, "a_max")  # action box: |a| ≤ a_max [m/s²]
-        # added once when the cart leaves [reward]
-        self.exit_penalty = check_positive(exit_penalty, "exit_penalty", allow_zero=True)
-        # x₀ ~ U[−start_p_max, start_p_max] [m]
-        self.start_p_max = check_real(start_p_max, "start_p_max", low=0.0, high=self.p_max)
+    # The constructor's arguments, in order, with CC-B's values (docs/domains.md §2.5): a
+    # dataclass's fields, so that CartCenteringSmallEnv restates only the ones it changes.
+    dt: float = 0.5  # control interval Δt [s]
+    p_max: float = 2.0  # world: |x| ≤ p_max [m]
+    v_max: float = 2.0  # world: |v| ≤ v_max [m/s]
+    a_max: float = 1.0  # action box: |a| ≤ a_max [m/s²]
+    exit_penalty: float = 50.0  # added once when the cart leaves [reward]
+    start_p_max: float = 1.5  # x₀ ~ U[−start_p_max, start_p_max] [m]
+    render_mode: str | None = None
+
+    def __post_init__(self) -> None:
+        """Check the arguments and build the spaces (the dataclass's ``__init__`` set them)."""
+        self.dt = check_positive(self.dt, "dt")
+        self.p_max = check_positive(self.p_max, "p_max")
+        self.v_max = check_positive(self.v_max, "v_max")
+        self.a_max = check_positive(self.a_max, "a_max")
+        self.exit_penalty = check_positive(self.exit_penalty, "exit_penalty", allow_zero=True)
+        self.start_p_max = check_real(self.start_p_max, "start_p_max", low=0.0, high=self.p_max)
         modes = (None, *self.metadata["render_modes"])
-        self.render_mode = check_choice(render_mode, "render_mode", modes)
+        self.render_mode = check_choice(self.render_mode, "render_mode", modes)
 
         self.bounds: FloatArray = np.array([self.p_max, self.v_max])
         reach = np.array(
@@ -188,6 +190,7 @@ class CartCenteringEnv(LazyEnv):
         return frame
 
 
+@dataclass(eq=False, repr=False)
 class CartCenteringSmallEnv(CartCenteringEnv):
     """Cart-centering in the small world with the small time step: Figure 1's domain (CC-A).
 
@@ -255,14 +258,9 @@ class CartCenteringSmallEnv(CartCenteringEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}  # noqa: RUF012
 
-    def __init__(
-        self,
-        dt: float = 0.2,
-        p_max: float = 1.0,
-        v_max: float = 1.0,
-        a_max: float = 1.0,
-        exit_penalty: float = 50.0,
-        start_p_max: float = 1.0,
-        render_mode: str | None = None,
-    ) -> None:
-        super().__init__(dt, p_max, v_max, a_max, exit_penalty, start_p_max, render_mode)
+    # Figure 1's constants (docs/domains.md §2.4); a_max and exit_penalty are CC-B's, and
+    # the fields keep CartCenteringEnv's order, so the constructor's arguments do too.
+    dt: float = 0.2
+    p_max: float = 1.0
+    v_max: float = 1.0
+    start_p_max: float = 1.0
