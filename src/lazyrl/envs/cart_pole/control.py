@@ -37,7 +37,7 @@ def lqr_controller(env: gym.Env, gamma: float = 1.0) -> LinearFeedback:
         If ``env`` is not a cart-pole env.
     """
     base = unwrapped_env(env, ContinuousCartPoleEnv, "cart_pole.lqr_controller")
-    A, B = linearize(**base.physics())
+    A, B = linearize(base.physics())
     w = base.cost_weights
     Q = np.diag(w[:4])
     R = np.array([[w[4] / base.force_max**2]])

@@ -10,6 +10,8 @@ the env, tests and the DPN structure (whose exact features are in docs/domains.m
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from types import MappingProxyType
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -25,6 +27,11 @@ FORCE_MAX = 10.0  # |F| ≤ 10 N, Gymnasium's force_mag
 X_THRESHOLD = 2.4  # |x| > 2.4 m fails
 THETA_THRESHOLD = 12 * 2 * math.pi / 360  # |θ| > 12° (0.2094 rad, Gymnasium's exact value) fails
 COST_WEIGHTS = (0.01, 0.01, 1.0, 0.1, 0.001)  # on x², ẋ², θ², θ̇², (F/F_max)² (docs/domains.md §3.3)
+PHYSICS: Mapping[str, float] = MappingProxyType(
+    {"tau": TAU, "gravity": GRAVITY, "masscart": MASSCART, "masspole": MASSPOLE, "length": LENGTH}
+)
+"""The model's constants by the keyword names of :func:`transition` (its defaults): what
+:func:`linearize` takes and ``ContinuousCartPoleEnv.physics()`` returns."""
 
 
 def transition(
@@ -145,25 +152,30 @@ def reward(
     return -running_cost(state, force, weights, force_max) - penalty * failed
 
 
-def linearize(
-    *,
-    tau: float = TAU,
-    gravity: float = GRAVITY,
-    masscart: float = MASSCART,
-    masspole: float = MASSPOLE,
-    length: float = LENGTH,
-) -> tuple[FloatArray, FloatArray]:
+def linearize(physics: Mapping[str, float] = PHYSICS) -> tuple[FloatArray, FloatArray]:
     """Analytic Jacobians of :func:`transition` at the upright equilibrium (0, 0, 0, 0), F = 0.
 
     With ``M = m_c + m_p`` and ``d₀ = 4/3 − m_p/M``: ``∂θ̈/∂θ = g/(l d₀)``,
     ``∂θ̈/∂F = −1/(M l d₀)``, ``∂ẍ/∂θ = −m_p g/(M d₀)``, ``∂ẍ/∂F = 1/M + m_p/(M² d₀)``;
     the Euler step gives ``A_d = I + τ·A_c``, ``B_d = τ·B_c``.
 
+    Parameters
+    ----------
+    physics : mapping of str to float
+        Some or all of :data:`PHYSICS`'s keys, as :func:`transition` takes them (an env's
+        ``physics()``); the others keep :data:`PHYSICS`'s values.
+
     Returns
     -------
     A_d : (4, 4) array
     B_d : (4, 1) array
     """
+    unknown = set(physics) - set(PHYSICS)
+    if unknown:
+        raise TypeError(f"linearize: unknown physics constant(s) {sorted(unknown)}")
+    p = {**PHYSICS, **physics}
+    tau, gravity, length = p["tau"], p["gravity"], p["length"]
+    masscart, masspole = p["masscart"], p["masspole"]
     total_mass = masscart + masspole
     d0 = 4.0 / 3.0 - masspole / total_mass
     A_c = np.zeros((4, 4))

@@ -170,15 +170,10 @@ class ContinuousCartPoleEnv(LazyEnv):
         return self.tau
 
     def physics(self) -> dict[str, float]:
-        """The keyword arguments of :func:`~.dynamics.transition` and
-        :func:`~.dynamics.linearize` for this env."""
-        return {
-            "tau": self.tau,
-            "gravity": self.gravity,
-            "masscart": self.masscart,
-            "masspole": self.masspole,
-            "length": self.length,
-        }
+        """The keyword arguments of :func:`~.dynamics.transition` for this env (the keys of
+        :data:`~.dynamics.PHYSICS`, each an attribute), which :func:`~.dynamics.linearize`
+        takes as one mapping."""
+        return {name: getattr(self, name) for name in dyn.PHYSICS}
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
