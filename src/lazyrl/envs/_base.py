@@ -66,6 +66,22 @@ class LazyEnv(gym.Env[np.ndarray, np.ndarray]):
 
     # -- helpers for subclasses -------------------------------------------------
 
+    def _begin_reset(self, seed: int | None, options: dict[str, Any] | None) -> FloatArray | None:
+        """The top of every ``reset``: seed ``np_random`` (``gymnasium.Env.reset``), then
+        return ``options["state"]`` validated (:meth:`_start_state_option`), or ``None``.
+
+        The option is read before the domain draws its start, so a malformed one fails
+        before the env changes (its range is the domain's to check).
+        """
+        super().reset(seed=seed)
+        return self._start_state_option(options)
+
+    def _begin_step(self, action: Any) -> FloatArray:
+        """The top of every ``step``: :meth:`_check_running`, then the action validated and
+        clipped (:meth:`_clip_action`)."""
+        self._check_running()
+        return self._clip_action(action)
+
     def _check_running(self) -> None:
         """Raise ``RuntimeError`` unless an episode is under way (the top of every ``step``).
 

@@ -143,8 +143,7 @@ class CartCenteringEnv(LazyEnv):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode at ``options["state"]`` or at ``(U[−start_p_max, start_p_max], 0)``."""
-        super().reset(seed=seed)
-        start = self._start_state_option(options)
+        start = self._begin_reset(seed, options)
         if start is None:
             start = np.array([self.np_random.uniform(-self.start_p_max, self.start_p_max), 0.0])
         elif not bool(in_world(start, self.bounds)):
@@ -158,9 +157,8 @@ class CartCenteringEnv(LazyEnv):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Apply the (clipped) acceleration for Δt; see the class docstring."""
-        self._check_running()
-        assert self.state is not None  # set by every reset, which _check_running requires
-        a = self._clip_action(action)
+        a = self._begin_step(action)
+        assert self.state is not None  # set by every reset, which _begin_step requires
         next_state = transition(self.state, a, self.dt)
         r = float(reward(self.state, a, next_state, self.bounds, self.dt, self.exit_penalty))
         out = bool(terminal(next_state, self.bounds))

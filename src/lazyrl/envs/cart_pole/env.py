@@ -179,8 +179,7 @@ class ContinuousCartPoleEnv(LazyEnv):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start at ``options["state"]`` or with every coordinate ~ U(±start_noise)."""
-        super().reset(seed=seed)
-        start = self._start_state_option(options)
+        start = self._begin_reset(seed, options)
         if start is None:
             start = self.np_random.uniform(-self.start_noise, self.start_noise, size=4)
         else:
@@ -197,9 +196,8 @@ class ContinuousCartPoleEnv(LazyEnv):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Apply the (clipped) force for one Euler step; see the class docstring."""
-        self._check_running()
-        assert self.state is not None  # set by every reset, which _check_running requires
-        force = self._clip_action(action)
+        force = self._begin_step(action)
+        assert self.state is not None  # set by every reset, which _begin_step requires
         next_state = dyn.transition(self.state, force, **self.physics())
         r = float(
             dyn.reward(

@@ -223,7 +223,7 @@ class LaneFollowingEnv(LazyEnv):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        super().reset(seed=seed)
+        given = self._begin_reset(seed, options)
         rng = self.np_random
         self._road = Road(int(rng.integers(2**63)), **self._road_args)
         self._s = float(rng.uniform(0.0, self.start_s_range))
@@ -234,7 +234,6 @@ class LaneFollowingEnv(LazyEnv):
             ]
             + [0.0] * self.steering_lag
         )
-        given = self._start_state_option(options)
         if given is not None:
             if abs(given[0]) > self.lane_half_width:
                 raise ValueError(
@@ -258,8 +257,7 @@ class LaneFollowingEnv(LazyEnv):
         return self._obs(), {**self._events_info(), **self._diagnostics()}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        self._check_running()
-        u = self._clip_action(action)
+        u = self._begin_step(action)
         kappa = self._road.curvature(self._s)
         r_cost = reward(self._x, u, False, self.constants)  # the penalty follows the noise
         x, ds = transition(self._x, u, kappa, self.constants)

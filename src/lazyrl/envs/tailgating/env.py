@@ -199,14 +199,13 @@ class TailgatingEnv(LazyEnv):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        super().reset(seed=seed)
+        given = self._begin_reset(seed, options)
         rng = self.np_random
         v = rng.uniform(*self.start_speed)
         self._x = np.array([self.safe_distance(v) * rng.uniform(*self.start_gap_factor), v, 0.0])
         self._lead_desired = float(rng.uniform(*self.lead_speed_range))
         self._resample_left = float(rng.uniform(*self.lead_resample_time))
         self._braking_left, self._lead_a = 0.0, 0.0
-        given = self._start_state_option(options)
         if given is not None:
             g, v, dv = given
             if (
@@ -223,8 +222,7 @@ class TailgatingEnv(LazyEnv):
         return self._obs(), {**self._events_info(), **self._diagnostics()}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        self._check_running()
-        a = self._clip_action(action)
+        a = self._begin_step(action)
         rng = self.np_random
         if self._resample_left <= 0:
             self._lead_desired = float(rng.uniform(*self.lead_speed_range))
