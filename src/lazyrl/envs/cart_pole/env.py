@@ -175,6 +175,17 @@ class ContinuousCartPoleEnv(LazyEnv):
         takes as one mapping."""
         return {name: getattr(self, name) for name in dyn.PHYSICS}
 
+    def reward_args(self) -> dict[str, Any]:
+        """The keyword arguments of :func:`~.dynamics.reward` for this env, as
+        :meth:`physics` gives :func:`~.dynamics.transition`'s."""
+        return {
+            "weights": self.cost_weights,
+            "force_max": self.force_max,
+            "x_threshold": self.x_threshold,
+            "theta_threshold": self.theta_threshold,
+            "penalty": self.failure_penalty,
+        }
+
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -199,18 +210,7 @@ class ContinuousCartPoleEnv(LazyEnv):
         force = self._begin_step(action)
         assert self.state is not None  # set by every reset, which _begin_step requires
         next_state = dyn.transition(self.state, force, **self.physics())
-        r = float(
-            dyn.reward(
-                self.state,
-                force,
-                next_state,
-                weights=self.cost_weights,
-                force_max=self.force_max,
-                x_threshold=self.x_threshold,
-                theta_threshold=self.theta_threshold,
-                penalty=self.failure_penalty,
-            )
-        )
+        r = float(dyn.reward(self.state, force, next_state, **self.reward_args()))
         out = bool(abs(next_state[0]) > self.x_threshold)
         down = bool(abs(next_state[2]) > self.theta_threshold)
         self.state = next_state
