@@ -9,7 +9,10 @@ import pytest
 import lazyrl  # noqa: F401  (registers the envs)
 from lazyrl.agents import make_agent
 from lazyrl.agents.base import BaseAgent
+from lazyrl.agents.instance_sarsa import LEARNER_MEMORY
 from lazyrl.agents.model_based import ModelBasedAgent
+from lazyrl.agents.presets import DEFAULTS
+from lazyrl.agents.settings import COMPONENTS, flat_names
 from lazyrl.envs import structure_for
 
 CC = "lazyrl/CartCentering-v0"
@@ -20,12 +23,32 @@ def env() -> gym.Env:
     return gym.make(CC)
 
 
+def _plain(name: str, env: gym.Env, **params: object) -> ModelBasedAgent:
+    """``name`` with the class's own planning settings (10 backups per step, one at a time,
+    the paper's combination rule) instead of the larger ones the registry name applies
+    (:data:`lazyrl.agents.presets.DEFAULTS`): the mechanism tests below were written, and
+    their counts chosen, for those."""
+    table = flat_names(ModelBasedAgent.COMPONENTS)
+    own = {key: _field_default(*table[key]) for key in DEFAULTS[name]}
+    agent = make_agent(name, env, **{**own, **params})
+    assert isinstance(agent, ModelBasedAgent)
+    return agent
+
+
+def _field_default(component: str, field: str) -> object:
+    defaults = LEARNER_MEMORY if component == "memory" else COMPONENTS[component]()
+    return getattr(defaults, field)
+
+
 @pytest.mark.parametrize(
     ("name", "planner"), [("ps", "prioritized"), ("dyna", "random"), ("lookahead", "lookahead")]
 )
 def test_registered_agents_preset_the_planner(env: gym.Env, name: str, planner: str) -> None:
     agent = make_agent(name, env, seed=0)
     assert isinstance(agent, ModelBasedAgent) and agent.planner_name == planner
+    # the plain names come with the large growing budget (presets.DEFAULTS), not the class's 10
+    assert agent.budget.backups == 100 and agent.planning.max_backups_per_step == 400
+    assert agent.planning.next_action == "best-of"
     with pytest.raises(ValueError, match="planner"):
         make_agent(name, env, seed=0, planner="random")
     with pytest.raises(ValueError, match="no parameter"):
@@ -34,7 +57,7 @@ def test_registered_agents_preset_the_planner(env: gym.Env, name: str, planner: 
 
 @pytest.mark.parametrize("name", ["ps", "dyna"])
 def test_each_real_step_spends_exactly_the_backup_budget(env: gym.Env, name: str) -> None:
-    agent = make_agent(name, env, seed=1, backups_per_step=7, batch_backups=3, plan_after=4)
+    agent = _plain(name, env, seed=1, backups_per_step=7, batch_backups=3, plan_after=4)
     agent.learn(env, 2)
     steps = sum(r["length"] for r in agent.history_)
     planned_steps = steps - 3  # the model learns from 4 transitions before planning starts
@@ -43,14 +66,14 @@ def test_each_real_step_spends_exactly_the_backup_budget(env: gym.Env, name: str
 
 
 def test_lookahead_never_exceeds_the_budget(env: gym.Env) -> None:
-    agent = make_agent("lookahead", env, seed=1, backups_per_step=10, lookahead_depth=4)
+    agent = _plain("lookahead", env, seed=1, backups_per_step=10, lookahead_depth=4)
     agent.learn(env, 2)
     steps = sum(r["length"] for r in agent.history_)
     assert 0 < sum(r["backups"] for r in agent.history_) <= 10 * steps
 
 
 def test_trial_records_hold_the_planning_statistics(env: gym.Env) -> None:
-    agent = make_agent("ps", env, seed=2, backups_per_step=5)
+    agent = _plain("ps", env, seed=2, backups_per_step=5)
     agent.learn(env, 2)
     rec = agent.history_[-1]
     for key in (
@@ -78,14 +101,14 @@ def test_trial_records_hold_the_planning_statistics(env: gym.Env) -> None:
 
 
 def test_the_mcmc_predecessor_sampler_reports_its_acceptance(env: gym.Env) -> None:
-    agent = make_agent("ps", env, seed=2, backups_per_step=2, predecessors="mcmc")
+    agent = _plain("ps", env, seed=2, backups_per_step=2, predecessors="mcmc")
     agent.learn(env, 1)
     assert 0.0 < agent.history_[-1]["mcmc_accept"] < 1.0
 
 
 def test_a_zero_budget_learns_like_kr_q_plus_a_model(env: gym.Env) -> None:
     kr = make_agent("kr-q", env, seed=3)
-    mb = make_agent("dyna", env, seed=3, backups_per_step=0)
+    mb = _plain("dyna", env, seed=3, backups_per_step=0)
     kr.learn(env, 2)
     mb.learn(env, 2)
     assert [r["return"] for r in kr.history_] == [r["return"] for r in mb.history_]
@@ -95,13 +118,13 @@ def test_a_zero_budget_learns_like_kr_q_plus_a_model(env: gym.Env) -> None:
 
 
 def test_a_zero_millisecond_budget_plans_nothing(env: gym.Env) -> None:
-    agent = make_agent("ps", env, seed=3, backups_per_step=None, ms_per_step=0.0)
+    agent = _plain("ps", env, seed=3, backups_per_step=None, ms_per_step=0.0)
     agent.learn(env, 1)
     assert agent.history_[-1]["backups"] == 0
 
 
 def test_a_growing_budget_spends_more_than_its_base_while_values_change(env: gym.Env) -> None:
-    agent = make_agent("ps", env, seed=1, backups_per_step=5, max_backups_per_step=60,
+    agent = _plain("ps", env, seed=1, backups_per_step=5, max_backups_per_step=60,
                        plan_tolerance=0.05, batch_backups=5, next_action="best-of")
     agent.learn(env, 2)
     hist = agent.history_
@@ -110,9 +133,9 @@ def test_a_growing_budget_spends_more_than_its_base_while_values_change(env: gym
     assert 0 < grown <= planned
     assert 5 * planned < sum(r["backups"] for r in hist) <= 60 * planned
     with pytest.raises(ValueError, match="max_backups_per_step"):
-        make_agent("ps", env, backups_per_step=50, max_backups_per_step=10)
+        _plain("ps", env, backups_per_step=50, max_backups_per_step=10)
     with pytest.raises(ValueError, match="plan_tolerance"):
-        make_agent("ps", env, max_backups_per_step=100, plan_tolerance=0.0)
+        _plain("ps", env, max_backups_per_step=100, plan_tolerance=0.0)
 
 
 def test_bad_parameters_raise(env: gym.Env) -> None:
@@ -146,7 +169,7 @@ def test_an_insert_allowance_bounds_the_memory_growth_from_planning(name: str) -
     grown = {}
     for cap in (None, 1):
         env = gym.make("lazyrl/CartPole-v0")
-        agent = make_agent(name, env, seed=0, backups_per_step=10, batch_backups=10,
+        agent = _plain(name, env, seed=0, backups_per_step=10, batch_backups=10,
                            plan_after=5, plan_inserts_per_step=cap)
         recs = agent.learn(env, trials=3).history_
         steps = sum(int(r["length"]) for r in recs)
@@ -160,7 +183,7 @@ def test_an_insert_allowance_bounds_the_memory_growth_from_planning(name: str) -
 def test_same_seed_same_learning(env: gym.Env) -> None:
     def run() -> list[float]:
         e = gym.make(CC)
-        agent = make_agent("ps", e, seed=11, backups_per_step=4)
+        agent = _plain("ps", e, seed=11, backups_per_step=4)
         agent.learn(e, 3)
         return [r["return"] for r in agent.history_]
 
@@ -170,7 +193,7 @@ def test_same_seed_same_learning(env: gym.Env) -> None:
 def test_checkpoint_round_trip_continues_identically(env: gym.Env, tmp_path: object) -> None:
     from pathlib import Path
 
-    agent = make_agent("ps", env, seed=5, backups_per_step=3)
+    agent = _plain("ps", env, seed=5, backups_per_step=3)
     agent.learn(env, 1)
     path = agent.save(Path(str(tmp_path)) / "ps.pkl")
     twin = ModelBasedAgent.load(path)
@@ -186,7 +209,7 @@ def test_a_checkpoint_from_before_the_newer_planner_options_still_learns(env: gy
     behaviour of that time (no limit, the fallback on, summed batch changes)."""
     import pickle
 
-    agent = make_agent("ps", env, seed=5, backups_per_step=3)
+    agent = _plain("ps", env, seed=5, backups_per_step=3)
     agent.learn(env, 1)
     blob = pickle.dumps((agent, env))  # the env too: its random stream continues
     (new, env_new), (old, env_old) = pickle.loads(blob), pickle.loads(blob)
@@ -204,7 +227,7 @@ def test_the_structure_defaults_to_the_env_s_and_a_generic_env_works() -> None:
     agent = make_agent("dyna", env, seed=0)
     assert agent.model.structure == structure_for(env)
     pend = gym.make("Pendulum-v1", max_episode_steps=30)
-    ps = make_agent("ps", pend, seed=0, backups_per_step=3)
+    ps = _plain("ps", pend, seed=0, backups_per_step=3)
     assert isinstance(ps, BaseAgent)
     ps.learn(pend, 1)
     assert ps.history_[-1]["backups"] > 0
@@ -236,23 +259,22 @@ def _trials_to(name: str, seed: int, limit: int, **params: object) -> int:
 
 @pytest.mark.slow
 def test_ps_learns_cart_centering_in_fewer_trials_than_kr_q() -> None:
-    """CC-B, 10 backups per real step in one batch, simulated backups at α = 0.3 (measured
-    here: ps 9, > 25, 19 trials against kr-q's 24, 34, 37). Before random candidates were
-    kept inside the state box ps took 9, 10, 8 on these seeds; over 8 seeds its median went
-    from 9.5 to 14 (two seeds above 25 trials in both): the out-of-box candidates taught
-    the edge instances the exit penalty early, by a bias."""
-    ps = [_trials_to("ps", s, 25, batch_backups=10, plan_alpha=0.3) for s in range(3)]
+    """CC-B, ``ps-10``: 10 backups per real step in one batch, simulated backups at α = 0.3
+    (measured here: ps 9, > 25, 19 trials against kr-q's 24, 34, 37). Before random
+    candidates were kept inside the state box ps took 9, 10, 8 on these seeds; over 8 seeds
+    its median went from 9.5 to 14 (two seeds above 25 trials in both): the out-of-box
+    candidates taught the edge instances the exit penalty early, by a bias."""
+    ps = [_trials_to("ps-10", s, 25) for s in range(3)]
     kr = [_trials_to("kr-q", s, 40) for s in range(3)]
     assert np.median(ps) <= 20, ps
     assert np.median(ps) + 8 <= np.median(kr), (ps, kr)
 
 
 @pytest.mark.slow
-def test_ps_with_a_growing_budget_scores_0_9_within_two_trials() -> None:
-    """The issue's sample-efficiency target on CC-B with the fig3 ``ps-100`` settings: 100
-    backups per real step growing to 400 while values change by 0.1, rounds of 20, the
-    best-of next action, no random fallback (median over three seeds)."""
-    from lazyrl.agents.presets import PS_LARGE
-
-    ps = [_trials_to("ps", s, 6, **PS_LARGE) for s in range(3)]
+def test_ps_with_its_defaults_scores_0_9_within_two_trials() -> None:
+    """``make_agent("ps", env)`` as it comes, on CC-B: 100 backups per real step growing to
+    400 while values change by 0.1, rounds of 20, the best-of next action, the averager, no
+    random fallback (median over three seeds). With the class's own settings (10 backups,
+    one at a time) it did not reach 0.9 within 40 trials on seeds 0 and 2."""
+    ps = [_trials_to("ps", s, 6) for s in range(3)]
     assert np.median(ps) <= 2, ps

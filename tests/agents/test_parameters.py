@@ -32,7 +32,7 @@ ENV_OF = {"idm": TAILGATING, "time-gap": TAILGATING}
 VALID_FOR_NONE_DEFAULT: dict[str, Any] = {
     "max_instances": 50,
     "ms_per_step": 5.0,
-    "max_backups_per_step": 20,
+    "max_backups_per_step": 200,  # at least the plain names' 100 backups per step
     "plan_alpha": 0.5,
     "plan_inserts_per_step": 1,
     "v0": 30.0,
@@ -80,8 +80,9 @@ def _parameters() -> list[tuple[str, str, str, Any, bool]]:
     rows = []
     for agent in list_agents():
         spec = agent_spec(agent)
-        if agent.startswith("test-") or set(spec.defaults) - set(spec.fixed):
-            continue  # registered by other tests, or a preset of another agent
+        if agent.startswith("test-") or any(agent.startswith(f"{other}-")
+                                            for other in list_agents()):
+            continue  # registered by other tests, or a preset of another agent (ps-100)
         for name, annotation, default in _signature_rows(_factory(agent)):
             if name in spec.fixed:
                 continue

@@ -13,7 +13,7 @@ from lazyrl.agents import agent_spec, list_agents, make_agent
 from lazyrl.agents.instance_sarsa import LEARNER_MEMORY, InstanceSarsa
 from lazyrl.agents.model_based import ModelBasedAgent
 from lazyrl.agents.neural_q import NeuralQ
-from lazyrl.agents.presets import EQUAL_BACKUPS, PS_LARGE
+from lazyrl.agents.presets import DEFAULTS, EQUAL_BACKUPS, PS_LARGE
 from lazyrl.agents.settings import (
     COMPONENTS,
     ExplorationConfig,
@@ -45,8 +45,10 @@ def test_flat_nested_and_dataclass_settings_give_the_same_agent() -> None:
     flat = make_agent("ps", env, seed=1, backups_per_step=4, tau=0.2, exploration_scale=0.3)
     nested = make_agent("ps", env, seed=1, planning={"backups_per_step": 4},
                         memory={"tau": 0.2}, exploration={"scale": 0.3})
-    direct = ModelBasedAgent(env, 1, planning=PlannerConfig(backups_per_step=4),
-                             memory=dataclasses.replace(LEARNER_MEMORY, tau=0.2),
+    ps = nest(DEFAULTS["ps"], ModelBasedAgent.COMPONENTS)  # what the name "ps" applies
+    direct = ModelBasedAgent(env, 1, planning=PlannerConfig(**{**ps["planning"],
+                                                                "backups_per_step": 4}),
+                             memory=dataclasses.replace(LEARNER_MEMORY, tau=0.2, **ps["memory"]),
                              exploration=ExplorationConfig(scale=0.3))
     for agent in (flat, nested, direct):
         assert agent.planning.backups_per_step == 4 and agent.budget.backups == 4

@@ -13,7 +13,9 @@
 :class:`ModelBasedAgent` is a :class:`~lazyrl.agents.sarsa.SarsaAgent` over an instance
 memory (the same memory, SARSA update of the real step and exploration as ``kr-q``) that also
 holds a :class:`~lazyrl.model.DPN` model and a planner (:mod:`lazyrl.planning.planners`). Its
-``_observe`` is the loop body above. ``ps``, ``dyna`` and ``lookahead`` differ in the planner.
+``_observe`` is the loop body above. ``ps``, ``dyna`` and ``lookahead`` differ in the planner,
+and the registry's plain names also apply a larger budget than this class's 10 backups per
+step (:data:`lazyrl.agents.presets.DEFAULTS` says which, and what it was measured on).
 
 One departure from the pseudo-code's order: the agent loop of
 :class:`~lazyrl.agents.base.BaseAgent` chooses the next action a′ before ``_observe`` (the

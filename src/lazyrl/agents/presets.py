@@ -14,7 +14,7 @@ from typing import Any
 
 from lazyrl.agents.registry import register_agent
 
-__all__ = ["EQUAL_BACKUPS", "EQUAL_TIME", "LARGE_BUDGET", "PAPER", "PS_LARGE",
+__all__ = ["DEFAULTS", "EQUAL_BACKUPS", "EQUAL_TIME", "LARGE_BUDGET", "PAPER", "PS_LARGE",
            "register_builtins"]
 
 _INSTANCE = "lazyrl.agents.instance_sarsa:InstanceSarsa"
@@ -50,6 +50,23 @@ MCMC (random-walk Metropolis) predecessors, the neighbour-weighted next action �
 highest-priority candidate backed up one at a time and nothing when the queue is empty — with
 lazyrl's defaults where the paper gives none."""
 
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "ps": PS_LARGE,
+    "dyna": LARGE_BUDGET,
+    "lookahead": {**LARGE_BUDGET, "batch_update": "sum"},
+}
+"""What the plain names ``ps``, ``dyna`` and ``lookahead`` apply on top of the class's
+defaults: the best all-round settings measured (``docs/results/README.md``, "The plain
+names' defaults"). ``ps`` is ``ps-100`` and ``dyna`` is ``dyna-100``: on CC-B (Figure 3, 10
+seeds × 100 trials) both reached a 0.9 greedy score in a median 2 trials and ended at
+0.98–0.99, where the class's 10 backups one at a time did not reach 0.9 within 40 trials on
+two of three seeds; on LaneFollowing-v0 (2 seeds × 6 trials) ``ps-100`` ended at 0.95 and
+0.55 where 10 or 30 backups per step ended at ≤ 0.23; on CartPole-v0 (6 trials) and
+Tailgating-v0 (3 trials) no candidate learned, so those runs chose nothing. ``lookahead``
+takes the same budget with the paper's combination rule: on CC-B (3 seeds × 30 trials,
+greedy score every 5th trial) it reached 0.9 by trial 5, 15 and 10 and ended at 0.97–0.98,
+with the averager by 15, 15, 15 (ending at 0.81–0.97), at 10 backups per step on one seed
+of three (trial 15)."""
 
 def _register_references() -> None:
     register_agent("random", "lazyrl.agents.reference:RandomAgent",
@@ -76,7 +93,7 @@ def _register_learners() -> None:
         fixed = ("planner",)
         register_agent(name, _MODEL_BASED,
                        f"model-based SARSA with a DPN model and {_WHAT[name]} (paper §4)",
-                       defaults={"planner": planner}, fixed=fixed)
+                       defaults={"planner": planner, **DEFAULTS[name]}, fixed=fixed)
         register_agent(f"{name}-10", _MODEL_BASED,
                        f"{name} at Figure 3's equal budget: 10 backups per step in one round",
                        defaults={"planner": planner, **EQUAL_BACKUPS}, fixed=fixed)

@@ -23,7 +23,6 @@ import gymnasium as gym
 import numpy as np
 
 from lazyrl.agents import make_agent
-from lazyrl.agents.presets import LARGE_BUDGET, PS_LARGE
 
 N_INSTANCES = 10_000
 TARGET_STEP_MS = 1.0
@@ -87,17 +86,16 @@ def run(quick: bool = False) -> dict[str, Any]:
     """Run the benchmark; ``quick`` uses 1,000 instances and two trials per agent."""
     n = 1_000 if quick else N_INSTANCES
     trials = 2 if quick else 10
-    batched: dict[str, Any] = {"backups_per_step": 10, "batch_backups": 10, "plan_alpha": 0.3}
+    # presets, not the plain names: those come with the large budget (presets.DEFAULTS)
     configs: list[tuple[str, str, dict[str, Any]]] = [
         ("kr-q (no planning)", "kr-q", {}),
-        ("dyna, 10 backups", "dyna", batched),
-        ("lookahead, 10 backups", "lookahead", batched),
-        ("ps, 10 backups", "ps", batched),
-        ("ps, 10 backups, 1 per round", "ps", {**batched, "batch_backups": 1}),
-        ("ps, 10 backups, best-of", "ps", {**batched, "next_action": "best-of"}),
-        ("ps-100 (fig3: 100 growing to 400, best-of, averager, no fallback)", "ps",
-         dict(PS_LARGE)),
-        ("dyna-100 (same budget)", "dyna", dict(LARGE_BUDGET)),
+        ("dyna, 10 backups", "dyna-10", {}),
+        ("lookahead, 10 backups", "lookahead-10", {}),
+        ("ps, 10 backups", "ps-10", {}),
+        ("ps, 10 backups, 1 per round", "ps-10", {"batch_backups": 1}),
+        ("ps, 10 backups, best-of", "ps-10", {"next_action": "best-of"}),
+        ("ps-100 (fig3: 100 growing to 400, best-of, averager, no fallback)", "ps-100", {}),
+        ("dyna-100 (same budget)", "dyna-100", {}),
     ]
     rows = [_measure(label, name, params, trials, n) for label, name, params in configs]
     ps = next(r for r in rows if r["agent"] == "ps, 10 backups")
