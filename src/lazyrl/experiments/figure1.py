@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from lazyrl.experiments import config as cfg
+import lazyrl.experiments.config as cfg
 from lazyrl.experiments.analysis import Analysis, ci_text, fmt, markdown_table
 from lazyrl.experiments.catalog import figure1_starts
 from lazyrl.experiments.runfiles import load_run

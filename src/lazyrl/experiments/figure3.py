@@ -17,8 +17,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import lazyrl.experiments.config as cfg
 from lazyrl.agents.presets import EQUAL_BACKUPS, EQUAL_TIME
-from lazyrl.experiments import config as cfg
 from lazyrl.experiments.analysis import Analysis
 from lazyrl.experiments.figure3_analysis import (
     CRASH_ALPHA,
