@@ -191,7 +191,7 @@ class Forest:
             p = p[None, :]
         if p.ndim != 2 or p.shape[1] != self.dim:
             raise ValueError(f"{name} must have {self.dim} columns, got shape {p.shape}")
-        if not np.all(np.isfinite(p)):
+        if not np.isfinite(p).all():
             raise ValueError(f"{name} must be finite")
         return np.ascontiguousarray(p)
 
@@ -206,7 +206,29 @@ class Forest:
         p = self._check_points(point, "point")
         if p.shape[0] != 1:
             raise ValueError(f"add takes one point, got {p.shape[0]}; use add_batch")
-        return int(self.add_batch(p)[0])
+        return self._add_one(p[0])
+
+    def _add_one(self, p: FloatArray) -> int:
+        """:meth:`add` for a validated point, without the batch's array work (an agent
+        inserts one point per step)."""
+        self._fa = None
+        i, nb = self._size, self._nb
+        self._grow(i + 1)
+        if nb == self._buf_ids.size:
+            self._pts[i] = p
+            self._size, self._n_alive = i + 1, self._n_alive + 1
+            self._alive[i] = True
+            self._buffer_push(np.array([i], dtype=np.int64))
+        else:
+            self._pts[i] = self._buf_pts[nb] = p
+            self._size, self._n_alive = i + 1, self._n_alive + 1
+            self._alive[i] = True
+            self._buf_ids[nb] = i
+            self._trees.home[i] = -2 - nb
+            self._nb = nb + 1
+        if self._nb > self._limit:
+            self._flush()
+        return i
 
     def add_batch(self, points: ArrayLike) -> IntArray:
         """Insert ``(n, dim)`` points; return their ids. A large batch becomes one tree."""
