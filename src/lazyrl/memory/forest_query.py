@@ -54,6 +54,20 @@ def _sq_dist(pts: FloatArray, p: int, q: FloatArray) -> float:
 
 
 @numba.njit(cache=True, nogil=True)
+def _sq_dist_upto(pts: FloatArray, p: int, q: FloatArray, w: float) -> float:
+    """:func:`_sq_dist`, or a partial sum ``> w`` once it passes ``w``: the remaining terms
+    only add, so such a point loses to every candidate within ``w`` (halves the leaf work
+    in 5-D)."""
+    acc = 0.0
+    for j in range(q.shape[0]):
+        x = pts[p, j] - q[j]
+        acc += x * x
+        if acc > w:
+            return acc
+    return acc
+
+
+@numba.njit(cache=True, nogil=True)
 def _box_sq_dist(lo: FloatArray, hi: FloatArray, node: int, q: FloatArray) -> float:
     acc = 0.0
     for j in range(q.shape[0]):
@@ -95,8 +109,12 @@ def _scan(pts: FloatArray, ids: IntArray, s: int, e: int, q: FloatArray, k: int,
           out_ids: IntArray, out_d2: FloatArray, c: int) -> int:
     for p in range(s, e):
         i = ids[p]
-        if i >= 0:  # stale tree entries hold −1
-            c = _offer(out_ids, out_d2, k, c, r2, _sq_dist(pts, p, q), i)
+        if i < 0:  # stale tree entries hold −1
+            continue
+        w = out_d2[k - 1] if c == k else r2
+        d2 = _sq_dist_upto(pts, p, q, w)
+        if d2 <= w:
+            c = _offer(out_ids, out_d2, k, c, r2, d2, i)
     return c
 
 
@@ -221,5 +239,5 @@ def ball_into(fa: tuple, q: FloatArray, r2: float, out_ids: IntArray,
                 continue
             for p in range(node_int[node, 0], node_int[node, 1]):
                 if ids[p] >= 0:
-                    c = _ball_put(out_ids, out_d2, c, r2, _sq_dist(pts, p, q), ids[p])
+                    c = _ball_put(out_ids, out_d2, c, r2, _sq_dist_upto(pts, p, q, r2), ids[p])
     return c
