@@ -14,7 +14,7 @@ force in numpy (up to 100k):
 * ``ins_us``: one insert, amortised over enough inserts to include the trees' merges.
 
 Compile time of the kernels is measured in fresh processes (a cold numba cache, then warm).
-docs/design.md §3.7 (the index), §8.5 (a benchmark beside every hot path).
+See docs/design.md §3.7 and §8.5: the index, and a benchmark beside every hot path.
 """
 
 from __future__ import annotations
