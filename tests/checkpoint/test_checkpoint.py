@@ -246,8 +246,9 @@ def test_a_crafted_file_with_a_valid_checksum_is_still_checked(tmp_path: Path) -
         text = json.dumps(doc["state"]).replace("kernel_sq:gaussian", "builtins:eval")
         doc["state"] = json.loads(text)
 
-    def size_past_the_arrays(doc: dict[str, Any], _: list[np.ndarray]) -> None:
-        _find(doc["state"], "lazyrl.memory.index:NeighbourIndex")["state"]["_size"] = 10**6
+    def mask_shorter_than_the_points(doc: dict[str, Any], arrays: list[np.ndarray]) -> None:
+        i = _find(doc["state"], "lazyrl.memory.index:NeighbourIndex")["state"]["alive"]["i"]
+        arrays[i] = arrays[i][:-1]
 
     def values_of_another_dtype(doc: dict[str, Any], arrays: list[np.ndarray]) -> None:
         i = _find(doc["state"], "lazyrl.memory.qfunction:InstanceQ")["state"]["_q"]["i"]
@@ -257,7 +258,8 @@ def test_a_crafted_file_with_a_valid_checksum_is_still_checked(tmp_path: Path) -
         doc["agent"] = "lwr-q"
 
     cases = [(unknown_class, "not loaded"), (unknown_function, "unknown function"),
-             (size_past_the_arrays, "size"), (other_name, "not 'lwr-q'")]
+             (mask_shorter_than_the_points, "one entry per slot"),
+             (other_name, "not 'lwr-q'")]
     for edit, message in cases:
         path.write_bytes(good)
         _rewrite(path, edit)
@@ -355,3 +357,22 @@ def test_checkpoint_modes_follow_the_umask(tmp_path: Path) -> None:
     finally:
         os.umask(old)
     assert path.stat().st_mode & 0o777 == 0o644
+
+
+def test_a_checkpoint_with_the_scipy_tree_index_loads_and_acts_the_same() -> None:
+    """``kr-q-scipy-index.ckpt`` was saved (12 trials on CC-B, seed 0) by the code before the
+    compiled index, whose state held scipy trees (``lazyrl.memory.trees:TreeSet``); the
+    JSON beside it holds what that agent answered. Loading drops the trees and builds new
+    ones from the points; the answers stay the same."""
+    data = Path(__file__).parent / "data"
+    expected = json.loads((data / "kr-q-scipy-index.json").read_text())
+    agent = load_agent(data / "kr-q-scipy-index.ckpt")
+    assert agent.memory.n_instances == expected["n_instances"]
+    for obs, action, value in zip(expected["obs"], expected["actions"], expected["values"],
+                                  strict=True):
+        np.testing.assert_allclose(agent.predict(np.array(obs)), action, rtol=0, atol=1e-12)
+        got = float(np.ravel(agent.memory.predict(np.array(obs), np.array([0.2])))[0])
+        assert abs(got - value) <= 1e-12
+    env = gym.make(CC)
+    agent.learn(env, 1)  # and it goes on learning
+    assert agent.memory.n_instances >= expected["n_instances"]

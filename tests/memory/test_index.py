@@ -187,6 +187,7 @@ def test_log_structured_trees_stay_few_and_exact():
     q = rng.random((30, 3))
     _check_knn(index, q, 20, 0.3)
     _check_knn(index, q, 5, None)
-    clone = pickle.loads(pickle.dumps(index))  # trees rebuilt from their id sets
-    assert clone.n_trees == index.n_trees
+    clone = pickle.loads(pickle.dumps(index))  # the points alone are saved: one new tree
+    assert (clone.n_trees, clone.n_buffered) == (1, 0)
+    np.testing.assert_array_equal(clone.points, index.points)
     _check_knn(clone, q, 20, 0.3)

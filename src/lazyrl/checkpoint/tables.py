@@ -45,7 +45,6 @@ _BUILTIN_CLASSES = (
     "lazyrl.envs.tailgating.control:TimeGapLaw",
     "lazyrl.memory.qfunction:InstanceQ",
     "lazyrl.memory.index:NeighbourIndex",
-    "lazyrl.memory.trees:TreeSet",
     "lazyrl.memory.scaling:UnitBoxScaler",
     "lazyrl.model.dpn:DPN",
     "lazyrl.model.dpn:MeanNext",
@@ -77,6 +76,12 @@ BIT_GENERATORS: dict[str, type[np.random.BitGenerator]] = {
     "SFC64": np.random.SFC64,
 }
 
+LEGACY_CLASSES: dict[str, str] = {
+    "lazyrl.memory.trees:TreeSet": "lazyrl.memory.index:LegacyTreeSet",
+}
+"""Names older checkpoints hold for classes that are gone, and what reads them now (the
+scipy trees of lazyrl ≤ 0.2's index: dropped, the index rebuilds its trees from its points)."""
+
 _classes: dict[str, type] | None = None
 _user_classes: dict[str, type] = {}
 _functions: dict[str, Callable[..., Any]] | None = None
@@ -104,6 +109,8 @@ def class_table() -> dict[str, type]:
         for spec in _BUILTIN_CLASSES:
             cls = _resolve(spec)
             table[class_name(cls)] = cls
+        for old_name, spec in LEGACY_CLASSES.items():
+            table[old_name] = _resolve(spec)
         _classes = table
     return {**_classes, **_user_classes}
 

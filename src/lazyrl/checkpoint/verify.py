@@ -36,41 +36,21 @@ def _finite(x: Any, what: str) -> None:
 
 
 def check_index(index: Any, dim: int, what: str) -> None:
-    """A :class:`~lazyrl.memory.index.NeighbourIndex` is internally consistent."""
+    """A :class:`~lazyrl.memory.index.NeighbourIndex` is internally consistent (its loading
+    already checked the saved arrays and rebuilt the trees from them)."""
     from lazyrl.memory.index import NeighbourIndex
 
     _need(isinstance(index, NeighbourIndex) and index.dim == dim,
           f"{what} must be a {dim}-D NeighbourIndex")
     pts = _array(index._pts, f"{what} points", 2, "float64")
-    cap = pts.shape[0] - 1
     alive = _array(index._alive, f"{what} alive mask", 1, "bool")
     size = index._size
-    _need(pts.shape[1] == dim and alive.size == cap + 1, f"{what} arrays disagree in shape")
-    _need(type(size) is int and 0 <= size <= cap, f"{what} size {size!r} is out of range")
+    _need(pts.shape[1] == dim and alive.size == pts.shape[0], f"{what} arrays disagree in shape")
+    _need(type(size) is int and 0 <= size < pts.shape[0], f"{what} size {size!r} is out of range")
     _need(not alive[size:].any(), f"{what} has live slots past its size")
     _need(index._n_alive == int(alive.sum()), f"{what} live count disagrees with its mask")
     _finite(pts[:size][alive[:size]], f"{what} live points")
-    buf_ids = _array(index._buf_ids, f"{what} buffer", 1, "int64")
-    nb = index._nb
-    _need(type(nb) is int and 0 <= nb <= buf_ids.size, f"{what} buffer count is out of range")
-    _need(index._buf_pts.shape == (buf_ids.size, dim), f"{what} buffer points disagree")
-    ids = buf_ids[:nb]
-    _need(bool(np.all((ids >= 0) & (ids < size))) and bool(alive[ids].all()),
-          f"{what} buffer holds ids that are not live points")
-    trees = index._trees
-    home = _array(trees.home, f"{what} tree homes", 1, "int64")
-    _need(home.size >= cap + 1, f"{what} tree homes are too short")
-    in_trees = np.zeros(size, dtype=bool)
-    for t in trees.trees:
-        tids = t.map[:-1]
-        _need(bool(np.all((tids >= 0) & (tids < size))), f"{what} tree holds ids out of range")
-        live = tids[home[tids] == t.serial]
-        _need(bool(alive[live].all()), f"{what} tree holds removed points")
-        in_trees[live] = True
-    in_buffer = np.zeros(size, dtype=bool)
-    in_buffer[ids] = True
-    _need(bool(np.array_equal(in_trees | in_buffer, alive[:size])),
-          f"{what}: its trees and buffer do not hold exactly its live points")
+    _need(bool(np.isinf(pts[size:]).all()), f"{what} has points in unused slots")
 
 
 def check_memory(memory: Any, obs_dim: int, act_dim: int) -> None:

@@ -198,7 +198,7 @@ class ForestTrees:
     leafsize : int
         Largest number of points in a leaf.
     growth, merge_below : float, int
-        The merge rule of :class:`lazyrl.memory.trees.TreeSet`: after a push the youngest
+        The merge rule (docs/design.md §3.7): after a push the youngest
         two merge while ``growth · n_younger >= n_older`` or both together hold at most
         ``merge_below`` live points.
 
