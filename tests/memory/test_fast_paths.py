@@ -164,9 +164,13 @@ def test_batched_search_equals_single_searches():
         np.testing.assert_allclose(v_i, _oracle(mem, obs[i], a_i)[0][0], rtol=1e-10)
 
 
-def test_too_small_candidate_sets_and_ties_fall_back_to_exact_answers():
+@pytest.mark.parametrize("kernel", ["gaussian", "exponential"])
+def test_too_small_candidate_sets_and_ties_fall_back_to_exact_answers(kernel):
+    """The Gaussian's search is compiled (exact k-nearest per evaluated action); the other
+    kernels' searches use candidate sets, which must fall back where they cannot prove a
+    row exact."""
     rng = np.random.default_rng(9)
-    mem = InstanceQ(OBS_LO, OBS_HI, ACT_LO, ACT_HI, rng=0)
+    mem = InstanceQ(OBS_LO, OBS_HI, ACT_LO, ACT_HI, rng=0, kernel=kernel)
     dense_s = np.array([0.0, 0.0, 2.5])
     pts = [np.column_stack([dense_s + rng.normal(scale=0.02, size=(3000, 3)) * (OBS_HI - OBS_LO),
                             rng.uniform(-1, 1, 3000)]),
@@ -184,7 +188,8 @@ def test_too_small_candidate_sets_and_ties_fall_back_to_exact_answers():
             np.testing.assert_allclose(mem.predict(obs, [act]), _oracle(mem, obs, [act])[0],
                                        rtol=1e-10)
         assert mem.n_fallback_ >= before
-    assert mem.n_fallback_ > 0  # the tie rows were redone by the ψ query
+    if kernel != "gaussian":
+        assert mem.n_fallback_ > 0  # the tie rows were redone by the ψ query
 
 
 def test_searches_do_not_depend_on_what_was_searched_before():

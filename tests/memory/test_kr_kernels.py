@@ -1,7 +1,8 @@
 """The compiled kernel-regression kernels equal the brute-force oracle and InstanceQ.
 
 Memories are filled the way an agent fills one (dense where its trajectories go: a random
-walk of SARSA-like updates with novelty insertion), plus lattice points for exact ties.
+walk of SARSA-like updates with novelty insertion). The neighbour queries themselves are the
+compiled index's, tested against brute force in ``test_forest.py``.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import pytest
 
 from lazyrl.memory import InstanceQ, brute_force_knn
 from lazyrl.memory import kr_kernels as K
+from lazyrl.memory.forest import Forest
 
 OBS_LO, OBS_HI = np.array([-1.0, -2.0]), np.array([1.0, 2.0])
 ACT_LO, ACT_HI = np.array([-1.0]), np.array([1.0])
@@ -28,49 +30,25 @@ def _walked_memory(steps: int, seed: int) -> tuple[InstanceQ, np.random.Generato
     return mem, rng
 
 
-def _arrays(mem: InstanceQ) -> tuple[np.ndarray, np.ndarray, int]:
-    n = mem._psi.size
-    return np.ascontiguousarray(mem._psi._pts[:n]), np.ascontiguousarray(mem._psi.alive[:n]), n
-
-
 def _buffers(m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.empty(m, np.int64), np.empty(m), np.empty(m)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_knn_into_equals_the_brute_force_oracle_with_ties_and_dead_slots(seed):
-    rng = np.random.default_rng(seed)
-    lattice = np.stack(np.meshgrid(*[np.linspace(0, 1, 6)] * 3), -1).reshape(-1, 3)
-    pts = np.vstack([lattice, lattice[:50], rng.uniform(size=(300, 3))])  # duplicates tie
-    alive = rng.uniform(size=len(pts)) > 0.2
-    oracle_pts = np.where(alive[:, None], pts, np.inf)
-    ids, d2 = np.empty(20, np.int64), np.empty(20)
-    for q in np.vstack([lattice[::7], rng.uniform(size=(30, 3))]):
-        for k, r in ((1, 0.2), (7, 0.25), (20, 0.5), (20, 5.0)):
-            c = K.knn_into(pts, alive, len(pts), 3, q, k, r * r, ids, d2)
-            ref_ids, ref_d2 = brute_force_knn(oracle_pts, q, k, r)
-            found = ref_ids[0] >= 0
-            assert c == found.sum()
-            np.testing.assert_array_equal(ids[:c], ref_ids[0, found])
-            np.testing.assert_array_equal(d2[:c], ref_d2[0, found])  # bit for bit
-
-
 def test_predict_and_td_update_equal_instance_q():
     mem, rng = _walked_memory(1500, seed=3)
-    pts, alive, n = _arrays(mem)
+    fa, n = mem._psi.kernel_args(), mem._psi.size
     ninv = -1.0 / mem.tau**2
     for _ in range(60):
         s = rng.uniform(OBS_LO, OBS_HI) * 0.5
         a = rng.uniform(-1.0, 1.0, size=1)
         z = mem.scaler.transform(np.concatenate([s, a])[None])[0]
-        v, c = K.kr_predict(pts, alive, n, mem._q, z, mem.k, mem._r2, ninv, mem.q0,
-                            *_buffers(mem.k))
+        v, c = K.kr_predict(fa, mem._q, z, mem.k, mem._r2, ninv, mem.q0, *_buffers(mem.k))
         assert abs(v - float(np.ravel(mem.predict(s, a))[0])) <= 1e-12
         values = mem._q.copy()
         ids, d2, g = _buffers(mem.k)
         dq = np.empty(mem.k)
-        pred, c, near2 = K.kr_td_update(pts, alive, n, values, z, 0.7, mem.alpha, mem.k,
-                                        mem._r2, ninv, mem.q0, ids, d2, g, dq)
+        pred, c, near2 = K.kr_td_update(fa, values, z, 0.7, mem.alpha, mem.k, mem._r2, ninv,
+                                        mem.q0, ids, d2, g, dq)
         res = mem.update(s, a, 0.7, insert="never")
         assert abs(pred - res.prediction) <= 1e-12
         order = np.argsort(res.indices)
@@ -83,7 +61,10 @@ def test_predict_and_td_update_equal_instance_q():
 def test_td_update_equals_a_looped_numpy_oracle():
     rng = np.random.default_rng(5)
     pts = np.vstack([rng.normal(0.5, 0.05, size=(400, 3)), rng.uniform(size=(100, 3))])
-    alive = np.ones(len(pts), bool)
+    index = Forest(3)
+    index.add_batch(pts[:300])
+    for p in pts[300:]:
+        index.add(p)  # trees and a buffer
     values = rng.normal(size=len(pts))
     tau, k, r2, q0, alpha = 0.1, 20, 0.09, 0.25, 0.8
     for z in rng.normal(0.5, 0.08, size=(25, 3)):
@@ -101,7 +82,7 @@ def test_td_update_equals_a_looped_numpy_oracle():
             expected[i] += alpha * (1.0 - pred) * gi
         got = values.copy()
         ids, dd, gg = _buffers(k)
-        p, c, _ = K.kr_td_update(pts, alive, len(pts), got, z, 1.0, alpha, k, r2,
+        p, c, _ = K.kr_td_update(index.kernel_args(), got, z, 1.0, alpha, k, r2,
                                  -1.0 / tau**2, q0, ids, dd, gg, np.empty(k))
         assert c == nb.size and abs(p - pred) <= 1e-12
         np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
@@ -111,14 +92,14 @@ def test_td_update_equals_a_looped_numpy_oracle():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_greedy_scalar_equals_instance_q_greedy_action(seed):
     mem, rng = _walked_memory(1200, seed=seed)
-    pts, alive, n = _arrays(mem)
     grid_u = np.ascontiguousarray(mem._grid_u[:, 0])
     for _ in range(40):
         s = rng.uniform(OBS_LO, OBS_HI) * 0.6
         zs = mem._obs_scaler.transform(s[None])[0]
         extra = mem._act_scaler.transform(rng.uniform(-1, 1, size=(2, 1)))[:, 0]
-        u, v = K.greedy_scalar(pts, alive, n, mem._q, zs, grid_u, extra, mem.n_extra,
-                               mem.grad_steps, mem.k, mem._r2, -1.0 / mem.tau**2, mem.q0)
+        u, v = K.greedy_scalar(mem._psi.kernel_args(), mem._state.kernel_args(), mem._psi._pts,
+                               mem._q, zs, grid_u, extra, mem.n_extra, mem.grad_steps, mem.k,
+                               mem._r2, -1.0 / mem.tau**2, mem.q0)
         a_ref, v_ref = mem.greedy_action(s, extra_candidates=mem._act_scaler.inverse_transform(
             extra[:, None]))
         assert abs(v - v_ref) <= 1e-12

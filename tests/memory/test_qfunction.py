@@ -134,18 +134,17 @@ def test_candidate_sets_stay_exact_across_insertions():
     np.testing.assert_allclose(v, _oracle_kr(mem, obs, a)[0], rtol=1e-10)
 
 
-def test_smoother_cache_stays_exact_across_insertions():
+def test_single_predictions_stay_exact_across_insertions():
     mem, rng = _memory(n=500, epsilon=0.0)
     obs, act = rng.uniform(OBS_LO, OBS_HI, size=3), np.array([0.3])
     for _ in range(40):
-        mem.predict(obs, act)  # cached
+        mem.predict(obs, act)
         # insert right next to the cached ψ (and sometimes far from it)
         near = rng.random() < 0.5
         s_new = obs + rng.normal(scale=0.01 if near else 1.0, size=3)
         mem.update(s_new, act + rng.normal(scale=0.02, size=1), float(rng.normal()))
         np.testing.assert_allclose(mem.predict(obs, act), _oracle_kr(mem, obs, act),
                                    rtol=1e-10)
-    assert len(mem._cache) > 0
 
 
 def test_greedy_action_finds_the_maximum_of_a_known_q():

@@ -27,21 +27,20 @@ from lazyrl.memory.candidates import (
     PAD,
     StateCandidates,
     gather,
-    kr_coefficients_at,
     kr_rows,
     load_values,
     nearest_states,
-    refresh,
 )
+from lazyrl.memory.kr_kernels import greedy_scalar
 from lazyrl.memory.learning import td_update
 from lazyrl.memory.local_search import Cylinder, dense_eval, neighbour_actions, search_scalar
-from lazyrl.memory.neighbours import Neighbours
 from lazyrl.types import FloatArray
 
 if TYPE_CHECKING:
     from lazyrl.memory.learning import UpdateResult
     from lazyrl.memory.qfunction import InstanceQ
 
+_NO_EXTRA = np.zeros(0)
 _MARGIN2 = 1.21  # (1.1)²: the candidate radius over the last search's largest reach
 _KC_MAX = 1024  # most state candidates per row of a batched search
 
@@ -136,29 +135,6 @@ def _dense_values(
     return vals, cand, reach, d2[0], (None if g is None else g[0])
 
 
-def neighbours_from_candidates(mem: InstanceQ, z: FloatArray, key: bytes) -> Neighbours | None:
-    """The neighbour set of ψ ``z`` from the candidate set of its state, when that state was
-    searched and the set proves the answer exact; else None."""
-    zs_key = z[: mem.obs_dim].tobytes()
-    for ck, cand in mem._cands:
-        if ck == zs_key:
-            refresh(cand, mem._state._pts, mem._psi._pts, mem._psi.size, mem.obs_dim)
-            break
-    else:
-        return None
-    if _fast(mem):
-        out = kr_coefficients_at(cand, float(z[-1]), k=mem.k, r2=mem._r2)
-        if out is None:
-            return None
-        mem.n_local_ += 1
-        return Neighbours(key, z, out[0], out[1], mem, out[2])
-    _, _, _, d2, _ = _dense_values(mem, cand, z[None, mem.obs_dim :])
-    if d2 is None:
-        return None
-    fin = np.flatnonzero(np.isfinite(d2[0]))
-    return Neighbours(key, z, cand.ids[fin], d2[0, fin], mem)
-
-
 # -- greedy -----------------------------------------------------------------------------------
 
 
@@ -185,6 +161,8 @@ def greedy_action(mem: InstanceQ, obs: ArrayLike,
 def greedy_one(mem: InstanceQ, zs: FloatArray,
                extra: FloatArray | None = None) -> tuple[FloatArray, float]:
     """Greedy action (original units) and its value at one scaled state ``zs``."""
+    if mem._kr_gaussian and mem.act_dim == 1:
+        return _greedy_compiled(mem, zs, extra)
     cand = candidates_at(mem, zs, zs.tobytes())
     lo, span = mem._act_scaler.low, mem._act_scaler.high - mem._act_scaler.low
     m = min(mem.n_extra, cand.size)
@@ -224,6 +202,20 @@ def greedy_one(mem: InstanceQ, zs: FloatArray,
 
     ub, vb = search_scalar(evaluate, u, mem.n_grid, mem.grad_steps)
     return lo + ub * span, vb
+
+
+def _greedy_compiled(mem: InstanceQ, zs: FloatArray,
+                     extra: FloatArray | None) -> tuple[FloatArray, float]:
+    """:func:`greedy_one` for the default smoother (KR, Gaussian kernel, no prior weight)
+    and a scalar action: one compiled call (:func:`lazyrl.memory.kr_kernels.greedy_scalar`)
+    over the ψ and state indexes, with the same candidates and refinement."""
+    lo, hi = mem._act_scaler.low, mem._act_scaler.high
+    eu = _NO_EXTRA if extra is None else mem._act_scaler.transform(np.clip(extra[0], lo, hi))[:, 0]
+    u, v = greedy_scalar(mem._psi.kernel_args(), mem._state.kernel_args(), mem._psi._pts, mem._q,
+                         np.ascontiguousarray(zs), mem._grid_u[:, 0], np.ascontiguousarray(eu),
+                         mem.n_extra, mem.grad_steps, mem.k, mem._r2, mem._neg_inv_tau2, mem.q0)
+    mem.n_local_ += 1
+    return lo + u * (hi - lo), float(v)
 
 
 def _greedy_batch(mem: InstanceQ, s: FloatArray,

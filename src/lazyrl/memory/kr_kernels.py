@@ -3,10 +3,8 @@ update (paper §2; docs/design.md §3.1–§3.2, §3.9, §3.14).
 
 Each kernel does a whole query in one call, with no Python in its loops, so the cost of a
 real SARSA step is arithmetic, not interpreter overhead (a greedy search of 32 evaluated
-actions was about 300 Python-level calls). The neighbour queries go through
-:func:`knn_into`, here an exact brute-force scan of the store's points; the compiled index
-(:mod:`lazyrl.memory.forest`) provides the same function over its kd-trees, with the same
-results.
+actions was about 300 Python-level calls). Neighbours come from the compiled index
+(:func:`lazyrl.memory.forest_query.knn_into` over ``Forest.kernel_args()``, ``fa``).
 
 Semantics, equal to :class:`~lazyrl.memory.InstanceQ`'s (tested to 1e-12 against it and
 against looped numpy oracles): the k nearest live instances within ``r2`` (inclusive) by
@@ -22,54 +20,13 @@ import math
 import numba
 import numpy as np
 
+from lazyrl.memory.forest_query import knn_into
 from lazyrl.types import FloatArray
 
-__all__ = ["greedy_scalar", "knn_into", "kr_predict", "kr_td_update"]
+__all__ = ["greedy_scalar", "kr_predict", "kr_td_update"]
 
 # Every kernel: cache=True (compiled once per machine), nogil; fastmath stays off, so the
 # results are the oracles' to the last bits that summation order allows.
-
-
-@numba.njit(cache=True, nogil=True)
-def sq_distance(pts: FloatArray, i: int, q: FloatArray, dims: int) -> float:
-    """``Σ_j (pts[i, j] − q[j])²`` over the first ``dims`` coordinates, left to right."""
-    d = pts[i, 0] - q[0]
-    acc = d * d
-    for j in range(1, dims):
-        d = pts[i, j] - q[j]
-        acc += d * d
-    return acc
-
-
-@numba.njit(cache=True, nogil=True)
-def _insert_sorted(ids: np.ndarray, d2: np.ndarray, count: int, k: int, i: int,
-                   di: float) -> int:
-    """Put (di, i) into the first ``count`` entries sorted by (d2, id), keeping at most k."""
-    if count == k and (di > d2[k - 1] or (di == d2[k - 1] and i > ids[k - 1])):
-        return count
-    pos = count if count < k else k - 1
-    while pos > 0 and (d2[pos - 1] > di or (d2[pos - 1] == di and ids[pos - 1] > i)):
-        if pos < k:
-            d2[pos], ids[pos] = d2[pos - 1], ids[pos - 1]
-        pos -= 1
-    d2[pos], ids[pos] = di, i
-    return count + 1 if count < k else k
-
-
-@numba.njit(cache=True, nogil=True)
-def knn_into(pts: FloatArray, alive: np.ndarray, n: int, dims: int, q: FloatArray, k: int,
-             r2: float, out_ids: np.ndarray, out_d2: np.ndarray) -> int:
-    """The ``k`` nearest live points among slots ``0 .. n − 1`` within ``r2`` of ``q``,
-    compared on their first ``dims`` coordinates: written sorted by (d2, id) into
-    ``out_ids[:c]``, ``out_d2[:c]``; returns the count c."""
-    count = 0
-    for i in range(n):
-        if not alive[i]:
-            continue
-        di = sq_distance(pts, i, q, dims)
-        if di <= r2:
-            count = _insert_sorted(out_ids, out_d2, count, k, i, di)
-    return count
 
 
 @numba.njit(cache=True, nogil=True)
@@ -96,12 +53,12 @@ def _kr_coefficients(d2: np.ndarray, count: int, neg_inv_tau2: float, g: np.ndar
 
 
 @numba.njit(cache=True, nogil=True)
-def kr_predict(pts: FloatArray, alive: np.ndarray, n: int, values: FloatArray,
-               z: FloatArray, k: int, r2: float, neg_inv_tau2: float, q0: float,
-               ids: np.ndarray, d2: np.ndarray, g: np.ndarray) -> tuple[float, int]:
-    """Q̂ at the scaled ψ ``z`` and the neighbour count; ``ids, d2, g[:count]`` hold the
-    neighbours in id order and their coefficients."""
-    count = knn_into(pts, alive, n, pts.shape[1], z, k, r2, ids, d2)
+def kr_predict(fa: tuple, values: FloatArray, z: FloatArray, k: int, r2: float,
+               neg_inv_tau2: float, q0: float, ids: np.ndarray, d2: np.ndarray,
+               g: np.ndarray) -> tuple[float, int]:
+    """Q̂ at the scaled ψ ``z`` (``fa``: the ψ index's kernel arguments) and the neighbour
+    count; ``ids, d2, g[:count]`` hold the neighbours in id order and their coefficients."""
+    count = knn_into(fa, z, k, r2, ids, d2)
     if count == 0:
         return q0, 0
     _by_id(ids, d2, count)
@@ -113,15 +70,15 @@ def kr_predict(pts: FloatArray, alive: np.ndarray, n: int, values: FloatArray,
 
 
 @numba.njit(cache=True, nogil=True)
-def _q_at(pts: FloatArray, alive: np.ndarray, n: int, values: FloatArray, z: FloatArray,
-          u: float, k: int, r2: float, neg_inv_tau2: float, q0: float, ids: np.ndarray,
-          d2: np.ndarray, g: np.ndarray) -> float:
+def _q_at(fa: tuple, values: FloatArray, z: FloatArray, u: float, k: int, r2: float,
+          neg_inv_tau2: float, q0: float, ids: np.ndarray, d2: np.ndarray,
+          g: np.ndarray) -> float:
     z[z.size - 1] = u
-    return kr_predict(pts, alive, n, values, z, k, r2, neg_inv_tau2, q0, ids, d2, g)[0]
+    return kr_predict(fa, values, z, k, r2, neg_inv_tau2, q0, ids, d2, g)[0]
 
 
 @numba.njit(cache=True, nogil=True)
-def greedy_scalar(pts: FloatArray, alive: np.ndarray, n: int, values: FloatArray,
+def greedy_scalar(fa: tuple, fa_state: tuple, points: FloatArray, values: FloatArray,
                   zs: FloatArray, grid_u: FloatArray, extra_u: FloatArray, n_extra: int,
                   steps: int, k: int, r2: float, neg_inv_tau2: float,
                   q0: float) -> tuple[float, float]:
@@ -129,7 +86,8 @@ def greedy_scalar(pts: FloatArray, alive: np.ndarray, n: int, values: FloatArray
     the actions of the ``n_extra`` nearest states within ``r2`` (clipped onto [0, 1]) and
     ``extra_u`` (NaN entries skipped), first maximum winning, then ``steps`` probe steps
     ``u ± h`` from ``h = 0.5/(len(grid_u) − 1)``, kept when better, else h halved
-    (docs/design.md §3.14). Returns (u, Q̂)."""
+    (docs/design.md §3.14). ``fa``, ``fa_state``: the ψ and state indexes' kernel
+    arguments; ``points``: the ψ points by id. Returns (u, Q̂)."""
     obs_dim = zs.size
     z = np.empty(obs_dim + 1)
     z[:obs_dim] = zs
@@ -137,25 +95,25 @@ def greedy_scalar(pts: FloatArray, alive: np.ndarray, n: int, values: FloatArray
     ids, d2, g = np.empty(m, np.int64), np.empty(m), np.empty(m)
     best_u, best_v = 0.0, -np.inf
     for u in grid_u:
-        v = _q_at(pts, alive, n, values, z, u, k, r2, neg_inv_tau2, q0, ids, d2, g)
+        v = _q_at(fa, values, z, u, k, r2, neg_inv_tau2, q0, ids, d2, g)
         if v > best_v:
             best_u, best_v = u, v
-    near = knn_into(pts, alive, n, obs_dim, zs, n_extra, r2, ids, d2) if n_extra > 0 else 0
+    near = knn_into(fa_state, zs, n_extra, r2, ids, d2) if n_extra > 0 else 0
     acts = np.empty(near + extra_u.size)
     for a in range(near):
-        acts[a] = min(max(pts[ids[a], obs_dim], 0.0), 1.0)
+        acts[a] = min(max(points[ids[a], obs_dim], 0.0), 1.0)
     for a in range(extra_u.size):
         acts[near + a] = extra_u[a]
     for u in acts:
         if u == u:  # NaN padding is skipped
-            v = _q_at(pts, alive, n, values, z, u, k, r2, neg_inv_tau2, q0, ids, d2, g)
+            v = _q_at(fa, values, z, u, k, r2, neg_inv_tau2, q0, ids, d2, g)
             if v > best_v:
                 best_u, best_v = u, v
     h = 0.5 / max(grid_u.size - 1, 1)
     for _ in range(steps):
         up, um = min(max(best_u + h, 0.0), 1.0), min(max(best_u - h, 0.0), 1.0)
-        vp = _q_at(pts, alive, n, values, z, up, k, r2, neg_inv_tau2, q0, ids, d2, g)
-        vm = _q_at(pts, alive, n, values, z, um, k, r2, neg_inv_tau2, q0, ids, d2, g)
+        vp = _q_at(fa, values, z, up, k, r2, neg_inv_tau2, q0, ids, d2, g)
+        vm = _q_at(fa, values, z, um, k, r2, neg_inv_tau2, q0, ids, d2, g)
         ub, vb = (up, vp) if vp >= vm else (um, vm)
         if vb > best_v:
             best_u, best_v = ub, vb
@@ -165,14 +123,14 @@ def greedy_scalar(pts: FloatArray, alive: np.ndarray, n: int, values: FloatArray
 
 
 @numba.njit(cache=True, nogil=True)
-def kr_td_update(pts: FloatArray, alive: np.ndarray, n: int, values: FloatArray,
-                 z: FloatArray, target: float, alpha: float, k: int, r2: float,
+def kr_td_update(fa: tuple, values: FloatArray, z: FloatArray, target: float,
+                 alpha: float, k: int, r2: float,
                  neg_inv_tau2: float, q0: float, ids: np.ndarray, d2: np.ndarray,
                  g: np.ndarray, dq: np.ndarray) -> tuple[float, int, float]:
     """The TD update at the scaled ψ ``z`` (docs/design.md §3.9): ``δ = target − Q̂(z)``,
     ``values[i] += α δ g_i`` for every neighbour. Returns (Q̂ before, neighbour count,
     nearest neighbour's d²; inf with none); ``ids, g, dq[:count]`` hold what changed."""
-    pred, count = kr_predict(pts, alive, n, values, z, k, r2, neg_inv_tau2, q0, ids, d2, g)
+    pred, count = kr_predict(fa, values, z, k, r2, neg_inv_tau2, q0, ids, d2, g)
     step = alpha * (target - pred)
     nearest2 = np.inf
     for a in range(count):

@@ -86,7 +86,7 @@ class BatchUpdateResult:
 
 def td_update(mem: InstanceQ, z: FloatArray, t: float, insert: str) -> UpdateResult:
     """:meth:`InstanceQ.update` at the scaled ψ ``z (dim,)`` with a validated target and mode."""
-    ent = mem._neighbours(z, store=False)
+    ent = mem._neighbours(z)
     ids, g = ent.ids, ent.g
     q_old = mem._q[ids]
     pred = float(g @ (q_old - mem.q0)) + mem.q0

@@ -12,11 +12,11 @@ exact ψ-neighbours of (s, a) for every action the search evaluates, and of the 
 agent asks for next. An evaluation the set cannot prove exact is redone by the ψ query, so
 every answer equals the exact k-nearest smoother (tested against brute force).
 
-Caches (exact; dropped on eviction and on :meth:`InstanceQ.add_instances`): the candidate
-sets of the last two searched states, and the neighbour sets of the last two single-ψ
-predictions (SARSA predicts Q(s′, a′) and updates at that same (s′, a′) one step later).
-Both remember the slot count they were built at and take in the instances stored since then
-when next used, so an insertion costs nothing until a cache is read.
+A single ψ's neighbours are one compiled query of the ψ index (:mod:`lazyrl.memory.
+neighbours`); the default smoother's greedy search over a scalar action is one compiled call
+(:mod:`lazyrl.memory.kr_kernels`). Cache (exact; dropped on eviction and on
+:meth:`InstanceQ.add_instances`): the candidate sets of the last two searched states of the
+other searches, which take in the instances stored since they were built when next used.
 """
 
 from __future__ import annotations
@@ -114,7 +114,6 @@ class InstanceQ:
         self._psi = NeighbourIndex(self.dim, growth=4.0, merge_below=4096)
         self._state = NeighbourIndex(self.obs_dim, growth=8.0, merge_below=16384)
         self._q = np.zeros(65)  # values by id; the last entry is the id −1 sentinel (always 0)
-        self._cache: list[Neighbours] = []  # neighbour sets of the last two single ψ
         self._cands: list[tuple[bytes, StateCandidates]] = []  # last two searched states
         self._reach2: float | None = None  # reach² the last search needed (sizes the next set)
         self._kc = 4 * self.k  # state candidates per batched search, adapted to the data
@@ -146,7 +145,7 @@ class InstanceQ:
                              np.concatenate([self._obs_scaler.high, self._act_scaler.high]))
 
     def _drop_caches(self) -> None:
-        self._cache, self._cands = [], []
+        self._cands = []
 
     def _rows(self, x: ArrayLike, dim: int, name: str) -> FloatArray:
         a = np.asarray(x, dtype=np.float64)
@@ -201,10 +200,10 @@ class InstanceQ:
         self.n_fallback_ += z.shape[0]
         return predict_linear(g, self._q[ids], self.q0)
 
-    def _neighbours(self, z: FloatArray, store: bool = True) -> Neighbours:
-        """The (cached) neighbour set of one scaled ψ ``z (dim,)``
+    def _neighbours(self, z: FloatArray) -> Neighbours:
+        """The neighbour set of one scaled ψ ``z (dim,)``
         (:func:`lazyrl.memory.neighbours.neighbours_of`)."""
-        return neighbours_of(self, z, store)
+        return neighbours_of(self, z)
 
     def smooth(self, obs: ArrayLike, actions: ArrayLike) -> tuple[IntArray, FloatArray]:
         """Neighbour ids and smoother coefficients at ``(obs, actions)``.
@@ -411,5 +410,6 @@ class InstanceQ:
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        state["_cache"], state["_cands"] = [], []
+        state["_cands"] = []
+        state.pop("_cache", None)  # held by memories saved before the compiled index
         return state
