@@ -6,11 +6,10 @@ prioritized sweeping. Importing the package registers its Gymnasium environments
 """
 
 from lazyrl import envs as envs
+from lazyrl._version import __version__
 from lazyrl.agents import list_agents, make_agent, register_agent
 from lazyrl.checkpoint import load_agent
 from lazyrl.envs import ENV_IDS
-
-__version__ = "0.1.0"
 
 __all__ = [
     "ENV_IDS",

@@ -60,7 +60,7 @@ def machine_info() -> dict[str, Any]:
     import numpy
     import scipy
 
-    from lazyrl import __version__
+    from lazyrl._version import __version__
 
     return {
         "python": platform.python_version(),

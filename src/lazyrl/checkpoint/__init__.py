@@ -60,13 +60,13 @@ def agent_name(agent: Any) -> str:
 
 
 def _document(agent: Any) -> tuple[dict[str, Any], list[np.ndarray]]:
-    import lazyrl
+    from lazyrl._version import __version__
 
     tree, arrays = encode(agent)
     return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
-        "lazyrl_version": lazyrl.__version__,
+        "lazyrl_version": __version__,
         "numpy_version": np.__version__,
         "python_version": platform.python_version(),
         "saved_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),

@@ -55,7 +55,7 @@ def platform_info() -> dict[str, str]:
 def _platform_once() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 
-    from lazyrl import __version__
+    from lazyrl._version import __version__
 
     info = {
         "python": _platform.python_version(),

@@ -93,7 +93,7 @@ def _machine_line() -> str:
     import numpy
     import scipy
 
-    from lazyrl import __version__
+    from lazyrl._version import __version__
 
     return (
         f"lazyrl {__version__}, Python {platform.python_version()}, numpy {numpy.__version__}, "

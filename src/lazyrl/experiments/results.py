@@ -81,7 +81,7 @@ def write_run_config(run_dir: Path, cfg: ExperimentConfig, *, quick: bool,
     extra : dict, optional
         More entries of ``"run"`` (a fresh start's ``fresh_from``).
     """
-    from lazyrl import __version__
+    from lazyrl._version import __version__
 
     started = _dt.datetime.now().astimezone()
     resolved = cfg.to_dict()
