@@ -172,3 +172,36 @@ def test_log_densities_match_closed_forms():
         assert np.all(np.isfinite(got))
         p = 1 / (1 + np.exp(-z[1:4]))
         np.testing.assert_allclose(got[1:4], stats.bernoulli.logpmf(label, p))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_compiled_factor_kernels_equal_the_numpy_oracles(seed):
+    """Givens updates and the compiled ridge solve against numpy's QR and solve: the same
+    Gram matrix RᵀR, θ and residual sum of squares up to rounding, across many updates and
+    features of very different scales."""
+    from lazyrl.model.estimators import (
+        qr_update,
+        qr_update_compiled,
+        solve_factor,
+        solve_factor_compiled,
+    )
+
+    rng = np.random.default_rng(seed)
+    k, q = 3, 6
+    scales = np.array([1.0, 1e-3, 10.0, 1.0, 1e3, 1.0])
+    r_np = r_nb = np.zeros((k, q, q))
+    n = 0
+    for m in (1, 1, 3, 1, 7, 1, 1, 20):
+        rows = rng.normal(size=(k, m, q)) * scales
+        rows[..., 0] = 1.0
+        r_np, r_nb = qr_update(r_np, rows), qr_update_compiled(r_nb, rows)
+        n += m
+        gram_np = np.einsum("kij,kil->kjl", r_np, r_np)
+        gram_nb = np.einsum("kij,kil->kjl", r_nb, r_nb)
+        np.testing.assert_allclose(gram_nb, gram_np, rtol=1e-10, atol=1e-10 * np.abs(gram_np).max())
+        assert np.allclose(np.tril(r_nb, -1), 0.0)
+        for ridge in (1e-6, 0.1):
+            th_np, rss_np = solve_factor(r_np, ridge, n)
+            th_nb, rss_nb = solve_factor_compiled(r_nb, ridge, n)
+            np.testing.assert_allclose(th_nb, th_np, rtol=1e-8, atol=1e-9)
+            np.testing.assert_allclose(rss_nb, rss_np, rtol=1e-8, atol=1e-9 * (1 + rss_np.max()))

@@ -43,6 +43,7 @@ import math
 from collections.abc import Sequence
 from typing import cast
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -112,6 +113,87 @@ def solve_factor(r: FloatArray, ridge: float, n: int) -> tuple[FloatArray, Float
     return beta / scale, np.maximum(rss, 0.0)
 
 
+@numba.njit(cache=True, nogil=True)
+def _absorb_row(r: FloatArray, row: FloatArray) -> None:
+    """Rotate one row into the upper-triangular ``r (q, q)`` in place (Givens), so that
+    ``r'ᵀr' = rᵀr + row rowᵀ``; ``row`` is overwritten."""
+    q = r.shape[0]
+    for j in range(q):
+        x = row[j]
+        if x == 0.0:
+            continue
+        d = r[j, j]
+        h = math.hypot(d, x)
+        c, s = d / h, x / h
+        r[j, j] = h
+        for m in range(j + 1, q):
+            a, b = r[j, m], row[m]
+            r[j, m] = c * a + s * b
+            row[m] = c * b - s * a
+
+
+@numba.njit(cache=True, nogil=True)
+def _qr_update_compiled(r: FloatArray, rows: FloatArray) -> None:
+    work = np.empty(r.shape[2])
+    for i in range(r.shape[0]):
+        for t in range(rows.shape[1]):
+            work[:] = rows[i, t]
+            _absorb_row(r[i], work)
+
+
+@numba.njit(cache=True, nogil=True)
+def _solve_factor_compiled(r: FloatArray, ridge: float, n: int, floor: float,
+                           theta: FloatArray, rss: FloatArray) -> None:
+    k, q = r.shape[0], r.shape[1]
+    p = q - 1
+    work, row, scale = np.empty((q, q)), np.empty(q), np.empty(p)
+    root = math.sqrt(ridge)
+    for i in range(k):
+        for j in range(p):
+            acc = 0.0
+            for m in range(q):
+                acc += r[i, m, j] * r[i, m, j]
+            scale[j] = math.sqrt(acc / n)
+            if scale[j] < floor:
+                scale[j] = 1.0
+        for m in range(q):
+            for j in range(p):
+                work[m, j] = r[i, m, j] / scale[j]
+            work[m, p] = r[i, m, p]
+        for j in range(p):  # the ridge rows √λ e_j
+            row[:] = 0.0
+            row[j] = root
+            _absorb_row(work, row)
+        norm2 = 0.0
+        for j in range(p - 1, -1, -1):  # back substitution for β = Sθ
+            acc = work[j, p]
+            for m in range(j + 1, p):
+                acc -= work[j, m] * theta[i, m]
+            theta[i, j] = acc / work[j, j] if work[j, j] != 0.0 else 0.0
+            norm2 += theta[i, j] * theta[i, j]
+        rss[i] = max(work[p, p] * work[p, p] - ridge * norm2, 0.0)
+        for j in range(p):
+            theta[i, j] /= scale[j]
+
+
+def qr_update_compiled(r: FloatArray, rows: FloatArray) -> FloatArray:
+    """:func:`qr_update` by Givens rotations in one compiled call: the same ``RᵀR`` (the
+    factor may differ from LAPACK's in row signs and rounding), on a copy of ``r``."""
+    out = np.array(r, dtype=np.float64, copy=True)
+    _qr_update_compiled(out, np.ascontiguousarray(rows, dtype=np.float64))
+    return out
+
+
+def solve_factor_compiled(r: FloatArray, ridge: float, n: int) -> tuple[FloatArray, FloatArray]:
+    """:func:`solve_factor` in one compiled call (the ridge rows absorbed by Givens
+    rotations, then back substitution): equal to it up to rounding."""
+    k, q, _ = r.shape
+    theta, rss = np.empty((k, q - 1)), np.empty(k)
+    _solve_factor_compiled(np.ascontiguousarray(r), float(ridge), int(n), SCALE_FLOOR,
+                           theta, rss)
+    return theta, rss
+
+
 class GaussianBank:
     """Scaled-ridge least squares for ``k`` linear-Gaussian nodes, updated together (paper §3.1).
 
@@ -148,9 +230,9 @@ class GaussianBank:
 
     def update(self, rows: FloatArray) -> FloatArray:
         """Absorb ``rows`` (``[φ, 0-padding, y]`` per node, n ≥ 1) and return Δθ ``(k, p_max)``."""
-        self._r = qr_update(self._r, rows)
+        self._r = qr_update_compiled(self._r, rows)
         self.n_ += rows.shape[1]
-        theta, self.rss_ = solve_factor(self._r, self.ridge, self.n_)
+        theta, self.rss_ = solve_factor_compiled(self._r, self.ridge, self.n_)
         delta = theta - self.coef_
         self.coef_ = theta
         return delta
@@ -262,5 +344,7 @@ __all__ = [
     "gaussian_log_density",
     "laplace_logit_mode",
     "qr_update",
+    "qr_update_compiled",
     "solve_factor",
+    "solve_factor_compiled",
 ]
