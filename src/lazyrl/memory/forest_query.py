@@ -69,14 +69,13 @@ def _sq_dist_upto(pts: FloatArray, p: int, q: FloatArray, w: float) -> float:
 
 @numba.njit(cache=True, nogil=True)
 def _box_sq_dist(lo: FloatArray, hi: FloatArray, node: int, q: FloatArray) -> float:
+    """Squared distance from ``q`` to node ``node``'s box, branch-free: per coordinate the
+    larger of ``lo − q``, ``q − hi`` and 0 (at most one is positive), squared and summed in
+    dimension order, so the values are those of the clamped query's distance."""
     acc = 0.0
     for j in range(q.shape[0]):
-        if q[j] < lo[node, j]:
-            x = lo[node, j] - q[j]
-            acc += x * x
-        elif q[j] > hi[node, j]:
-            x = q[j] - hi[node, j]  # = −(hi − q) exactly: the same square as (hi − q)²
-            acc += x * x
+        x = max(lo[node, j] - q[j], q[j] - hi[node, j], 0.0)
+        acc += x * x
     return acc
 
 
