@@ -104,3 +104,13 @@ def test_greedy_scalar_equals_instance_q_greedy_action(seed):
             extra[:, None]))
         assert abs(v - v_ref) <= 1e-12
         assert abs(mem._act_scaler.low[0] + u * 2.0 - float(a_ref[0])) <= 1e-12
+
+
+def test_the_compiled_cheap_action_equals_the_numpy_one():
+    from lazyrl.memory.acting import cheap_numpy
+
+    mem, rng = _walked_memory(1500, seed=4)
+    s = np.vstack([rng.uniform(OBS_LO, OBS_HI, size=(60, 2)) * 0.7,
+                   [[50.0, 50.0]]])  # a state with no neighbour gets the box centre
+    np.testing.assert_allclose(mem.cheap_action(s), cheap_numpy(mem, s), rtol=0, atol=1e-12)
+    assert mem.cheap_action(s)[-1, 0] == 0.0

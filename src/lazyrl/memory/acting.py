@@ -1,17 +1,20 @@
 """Acting on an :class:`~lazyrl.memory.InstanceQ`: greedy and cheap actions, the fused SARSA step.
 
-The greedy search at one state s (paper §2; docs/design.md §3.14–§3.15) runs over the
-candidate set of s (:mod:`lazyrl.memory.candidates`, one state-index ball query, cached), so
-it needs no ψ query: the grid, the ``n_extra`` nearest states' actions and the user's extra
-candidates in one batch, then the refinement probes in one more (:mod:`~lazyrl.memory.
-local_search`). Scalar actions with kernel regression take a windowed path; LWR and vector
-actions evaluate the smoother densely over the same set. Batches of states use one
-state-index k-nearest query for all rows (:class:`~lazyrl.memory.local_search.Cylinder`).
+The greedy search at one state s (paper §2; docs/design.md §3.14–§3.15): with the default
+smoother (KR, Gaussian kernel, no prior weight) and a scalar action it is one compiled call
+(:func:`lazyrl.memory.kr_kernels.greedy_scalar`, an exact ψ query per evaluated action).
+Otherwise it runs over the candidate set of s (:mod:`lazyrl.memory.candidates`, one
+state-index ball query, cached): the grid, the ``n_extra`` nearest states' actions and the
+user's extra candidates in one batch, then the refinement probes in one more
+(:mod:`~lazyrl.memory.local_search`); scalar actions with other kernels take a windowed path,
+LWR and vector actions evaluate the smoother densely over the same set. Batches of states use
+one state-index k-nearest query for all rows (:class:`~lazyrl.memory.local_search.Cylinder`).
 
-The set's radius is the largest reach (k-th ψ-distance, at most the kernel radius) the last
-search needed, plus 10 %: consecutive states of a trajectory lie close, so the next search
-usually finds its neighbours inside; when not, the set is gathered again at the radius the
-rows showed they need, and whatever a set still cannot prove (ties) is redone by the ψ query.
+A candidate set's radius is the largest reach (k-th ψ-distance, at most the kernel radius)
+the last search needed, plus 10 %: consecutive states of a trajectory lie close, so the next
+search usually finds its neighbours inside; when not, the set is gathered again at the radius
+the rows showed they need, and whatever a set still cannot prove (ties) is redone by the ψ
+query.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ from lazyrl.memory.candidates import (
     load_values,
     nearest_states,
 )
-from lazyrl.memory.kr_kernels import greedy_scalar
+from lazyrl.memory.kr_kernels import cheap_actions, greedy_scalar
 from lazyrl.memory.learning import td_update
 from lazyrl.memory.local_search import Cylinder, dense_eval, neighbour_actions, search_scalar
 from lazyrl.types import FloatArray
@@ -275,6 +278,12 @@ def cheap_action(mem: InstanceQ, obs: ArrayLike) -> FloatArray:
     """
     s = mem._rows(obs, mem.obs_dim, "obs")
     single = np.asarray(obs).ndim <= 1
+    out = _cheap_compiled(mem, s) if mem.kernel == "gaussian" else cheap_numpy(mem, s)
+    return out[0] if single else out
+
+
+def cheap_numpy(mem: InstanceQ, s: FloatArray) -> FloatArray:
+    """:func:`cheap_action` in numpy, any kernel, for observations ``s (n, obs_dim)``."""
     ids, d2 = mem._state.query_knn(mem._obs_scaler.transform(s), mem.k,
                                    mem.radius * mem.tau, squared=True)
     ok = ids >= 0
@@ -291,8 +300,20 @@ def cheap_action(mem: InstanceQ, obs: ArrayLike) -> FloatArray:
     num = np.einsum("nk,nkj->nj", wg, np.where(ok[..., None], a, 0.0))
     den = wg.sum(axis=1)
     centre = 0.5 * (mem._act_scaler.low + mem._act_scaler.high)
-    out = np.where((den > 0)[:, None], num / np.where(den > 0, den, 1.0)[:, None], centre)
-    return out[0] if single else out
+    out: FloatArray = np.where((den > 0)[:, None], num / np.where(den > 0, den, 1.0)[:, None],
+                               centre)
+    return out
+
+
+def _cheap_compiled(mem: InstanceQ, s: FloatArray) -> FloatArray:
+    """:func:`cheap_action` for the Gaussian kernel in one compiled call
+    (:func:`lazyrl.memory.kr_kernels.cheap_actions`); ``(n, act_dim)``."""
+    u = np.empty((s.shape[0], mem.act_dim))
+    found = cheap_actions(mem._state.kernel_args(), mem._psi._pts, mem._q,
+                          np.ascontiguousarray(mem._obs_scaler.transform(s)), mem.k, mem._r2,
+                          mem._neg_inv_tau2, u)
+    centre = 0.5 * (mem._act_scaler.low + mem._act_scaler.high)
+    return np.where(found[:, None], mem._act_scaler.inverse_transform(u), centre)
 
 
 def sarsa_step(

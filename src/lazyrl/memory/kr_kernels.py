@@ -23,7 +23,7 @@ import numpy as np
 from lazyrl.memory.forest_query import knn_into
 from lazyrl.types import FloatArray
 
-__all__ = ["greedy_scalar", "kr_predict", "kr_td_update"]
+__all__ = ["cheap_actions", "greedy_scalar", "kr_predict", "kr_td_update"]
 
 # Every kernel: cache=True (compiled once per machine), nogil; fastmath stays off, so the
 # results are the oracles' to the last bits that summation order allows.
@@ -138,3 +138,46 @@ def kr_td_update(fa: tuple, values: FloatArray, z: FloatArray, target: float,
         values[ids[a]] = values[ids[a]] + dq[a]
         nearest2 = min(nearest2, d2[a])
     return pred, count, nearest2
+
+
+@numba.njit(cache=True, nogil=True)
+def cheap_actions(fa_state: tuple, points: FloatArray, values: FloatArray, zs: FloatArray,
+                  k: int, r2: float, neg_inv_tau2: float, out_u: FloatArray) -> np.ndarray:
+    """The paper's neighbour-weighted action â at each scaled state of ``zs (n, obs_dim)``
+    (docs/design.md §3.16), Gaussian kernel: over the ``k`` nearest states within ``r2``,
+    ``â = Σ w_i g_i a_i / Σ w_i g_i`` with ``w_i = exp(−d_i²/τ²)`` and
+    ``g_i = exp((Q_i − max Q)/T)``, T the values' standard deviation (1 if 0). Writes the
+    scaled actions into ``out_u (n, act_dim)``; returns which rows had a neighbour."""
+    n, obs_dim = zs.shape
+    act_dim = out_u.shape[1]
+    ids, d2 = np.empty(k, np.int64), np.empty(k)
+    found = np.zeros(n, np.bool_)
+    for r in range(n):
+        c = knn_into(fa_state, zs[r], k, r2, ids, d2)
+        if c == 0:
+            continue
+        qmax, mean = -np.inf, 0.0
+        for a in range(c):
+            v = values[ids[a]]
+            qmax = max(qmax, v)
+            mean += v
+        mean /= c
+        var = 0.0
+        for a in range(c):
+            x = values[ids[a]] - mean
+            var += x * x
+        std = math.sqrt(var / c)
+        temp = std if std > 0 else 1.0
+        den = 0.0
+        for j in range(act_dim):
+            out_u[r, j] = 0.0
+        for a in range(c):
+            wg = math.exp(d2[a] * neg_inv_tau2) * math.exp((values[ids[a]] - qmax) / temp)
+            den += wg
+            for j in range(act_dim):
+                out_u[r, j] += wg * points[ids[a], obs_dim + j]
+        if den > 0:
+            found[r] = True
+            for j in range(act_dim):
+                out_u[r, j] /= den
+    return found
