@@ -120,7 +120,7 @@ class Forest:
         docstring): views of the forest's arrays, valid until the forest next changes."""
         if self._fa is None:
             self._fa = (*self._trees.views(), self._buf_pts[: self._nb],
-                        self._buf_ids[: self._nb])
+                        self._buf_ids[: self._nb], (0,) * self.dim)
         return self._fa
 
     # -- storage -----------------------------------------------------------------------------

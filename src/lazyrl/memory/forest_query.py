@@ -14,10 +14,15 @@ Kernel arguments, ``fa = Forest.kernel_args()`` (valid until the forest next cha
                                             entries, entry room, stale entries
  6    ``buf_points``   (B, dim) float64     buffered points
  7    ``buf_ids``      (B,) int64           their ids
+ 8    ``dim_tag``      ``(0,) * dim``       the dimension, as a tuple's length
 ====  ===============  ===================  =============================================
 
 Positions in ``node_int`` and ``trees`` are absolute indices into the arrays; the trees'
 columns are :data:`lazyrl.memory.forest_build.TREE_COLUMNS`. A query reads only these arrays.
+The last entry makes the dimension part of the arguments' *type*: numba compiles the kernels
+once per dimension with the coordinate loops' length a constant (unrolled), which halves a
+query's cost in 3-D against loops of run-time length; the kernels still take the query
+``q`` as an array.
 
 Exactness (docs/design.md §3.7: answers equal brute force). Distances are
 ``Σ_j (p_j − q_j)²`` summed in dimension order from ``0.0``, the arithmetic of
@@ -45,35 +50,35 @@ __all__ = ["ball_into", "knn_batch", "knn_into"]
 
 
 @numba.njit(cache=True, nogil=True)
-def _sq_dist(pts: FloatArray, p: int, q: FloatArray) -> float:
+def _sq_dist(pts: FloatArray, p: int, q: FloatArray, tag: tuple) -> float:
     acc = 0.0  # from 0.0, in dimension order: sq_distances' sum, bit for bit
-    for j in range(q.shape[0]):
+    for j in range(len(tag)):
         x = pts[p, j] - q[j]
         acc += x * x
     return acc
 
 
 @numba.njit(cache=True, nogil=True)
-def _sq_dist_upto(pts: FloatArray, p: int, q: FloatArray, w: float) -> float:
+def _sq_dist_upto(pts: FloatArray, p: int, q: FloatArray, w: float, tag: tuple) -> float:
     """:func:`_sq_dist`, or a partial sum ``> w`` once it passes ``w``: the remaining terms
     only add, so such a point loses to every candidate within ``w`` (halves the leaf work
     in 5-D)."""
     acc = 0.0
-    for j in range(q.shape[0]):
+    for j in range(len(tag)):
         x = pts[p, j] - q[j]
         acc += x * x
-        if acc > w:
+        if len(tag) > 4 and acc > w:  # (a constant test: decided when compiled)
             return acc
     return acc
 
 
 @numba.njit(cache=True, nogil=True)
-def _box_sq_dist(lo: FloatArray, hi: FloatArray, node: int, q: FloatArray) -> float:
+def _box_sq_dist(lo: FloatArray, hi: FloatArray, node: int, q: FloatArray, tag: tuple) -> float:
     """Squared distance from ``q`` to node ``node``'s box, branch-free: per coordinate the
     larger of ``lo − q``, ``q − hi`` and 0 (at most one is positive), squared and summed in
     dimension order, so the values are those of the clamped query's distance."""
     acc = 0.0
-    for j in range(q.shape[0]):
+    for j in range(len(tag)):
         x = max(lo[node, j] - q[j], q[j] - hi[node, j], 0.0)
         acc += x * x
     return acc
@@ -105,13 +110,13 @@ def _offer(out_ids: IntArray, out_d2: FloatArray, k: int, c: int, r2: float, d2:
 
 @numba.njit(cache=True, nogil=True)
 def _scan(pts: FloatArray, ids: IntArray, s: int, e: int, q: FloatArray, k: int, r2: float,
-          out_ids: IntArray, out_d2: FloatArray, c: int) -> int:
+          out_ids: IntArray, out_d2: FloatArray, c: int, fa_tag: tuple) -> int:
     for p in range(s, e):
         i = ids[p]
         if i < 0:  # stale tree entries hold −1
             continue
         w = out_d2[k - 1] if c == k else r2
-        d2 = _sq_dist_upto(pts, p, q, w)
+        d2 = _sq_dist_upto(pts, p, q, w, fa_tag)
         if d2 <= w:
             c = _offer(out_ids, out_d2, k, c, r2, d2, i)
     return c
@@ -124,7 +129,7 @@ def _knn_tree(fa: tuple, t: int, q: FloatArray, k: int, r2: float, out_ids: IntA
     box lies beyond the current k-th distance (or the radius while fewer than k)."""
     tree_points, tree_ids, node_lo, node_hi, node_int = fa[0], fa[1], fa[2], fa[3], fa[4]
     root = fa[5][t, 0]
-    stack[0], stack_d2[0], sp = root, _box_sq_dist(node_lo, node_hi, root, q), 1
+    stack[0], stack_d2[0], sp = root, _box_sq_dist(node_lo, node_hi, root, q, fa[8]), 1
     while sp > 0:
         sp -= 1
         node, bd = stack[sp], stack_d2[sp]
@@ -134,11 +139,11 @@ def _knn_tree(fa: tuple, t: int, q: FloatArray, k: int, r2: float, out_ids: IntA
         left = node_int[node, 2]
         if left < 0:
             c = _scan(tree_points, tree_ids, node_int[node, 0], node_int[node, 1], q, k, r2,
-                      out_ids, out_d2, c)
+                      out_ids, out_d2, c, fa[8])
             continue
         right = node_int[node, 3]
-        dl = _box_sq_dist(node_lo, node_hi, left, q)
-        dr = _box_sq_dist(node_lo, node_hi, right, q)
+        dl = _box_sq_dist(node_lo, node_hi, left, q, fa[8])
+        dr = _box_sq_dist(node_lo, node_hi, right, q, fa[8])
         if dl <= dr:  # pushed last, popped first
             left, right, dl, dr = right, left, dr, dl
         stack[sp], stack_d2[sp] = left, dl
@@ -179,7 +184,7 @@ def knn_into(fa: tuple, q: FloatArray, k: int, r2: float, out_ids: IntArray,
     out_ids[:k] = -1
     out_d2[:k] = np.inf
     buf_points, buf_ids = fa[6], fa[7]
-    c = _scan(buf_points, buf_ids, 0, buf_ids.shape[0], q, k, r2, out_ids, out_d2, 0)
+    c = _scan(buf_points, buf_ids, 0, buf_ids.shape[0], q, k, r2, out_ids, out_d2, 0, fa[8])
     stack = np.empty(_STACK, dtype=np.int64)
     stack_d2 = np.empty(_STACK, dtype=np.float64)
     for t in range(fa[5].shape[0]):
@@ -220,7 +225,7 @@ def ball_into(fa: tuple, q: FloatArray, r2: float, out_ids: IntArray,
     pts, ids = fa[6], fa[7]
     c = 0
     for p in range(ids.shape[0]):
-        c = _ball_put(out_ids, out_d2, c, r2, _sq_dist(pts, p, q), ids[p])
+        c = _ball_put(out_ids, out_d2, c, r2, _sq_dist(pts, p, q, fa[8]), ids[p])
     pts, ids = fa[0], fa[1]
     stack = np.empty(_STACK, dtype=np.int64)
     for t in range(trees.shape[0]):
@@ -230,7 +235,7 @@ def ball_into(fa: tuple, q: FloatArray, r2: float, out_ids: IntArray,
         while sp > 0:
             sp -= 1
             node = stack[sp]
-            if not _box_sq_dist(node_lo, node_hi, node, q) <= r2:
+            if not _box_sq_dist(node_lo, node_hi, node, q, fa[8]) <= r2:
                 continue
             if node_int[node, 2] >= 0:
                 stack[sp], stack[sp + 1] = node_int[node, 3], node_int[node, 2]
@@ -238,5 +243,6 @@ def ball_into(fa: tuple, q: FloatArray, r2: float, out_ids: IntArray,
                 continue
             for p in range(node_int[node, 0], node_int[node, 1]):
                 if ids[p] >= 0:
-                    c = _ball_put(out_ids, out_d2, c, r2, _sq_dist_upto(pts, p, q, r2), ids[p])
+                    d2 = _sq_dist_upto(pts, p, q, r2, fa[8])
+                    c = _ball_put(out_ids, out_d2, c, r2, d2, ids[p])
     return c
