@@ -200,23 +200,3 @@ def load_values(cand: StateCandidates, values: FloatArray, q0: float) -> None:
     """Put ``values[ids] − q0`` of the set's instances into ``cand.q_pad`` (once per search:
     the values change with every update, the set's ids do not)."""
     np.subtract(values[cand.ids], q0, out=cand.q_pad[: cand.ids.size])
-
-
-def kr_coefficients_at(
-    cand: StateCandidates, u: float, *, k: int, r2: float,
-) -> tuple[IntArray, FloatArray, tuple[float, float]] | None:
-    """Neighbour ids, their squared ψ-distances and (nearest², farthest²) at one scaled
-    scalar action, or None when the set cannot prove the answer exact."""
-    h = cand.half
-    s0, s1 = cand.a_pad[: cand.ids.size].searchsorted((u - h, u + h)).tolist()
-    s1 = max(s1, s0 + k + 1)
-    d2 = u - cand.a_pad[s0:s1]
-    d2 *= d2
-    d2 += cand.ds2_pad[s0:s1]
-    srt = np.sort(d2)
-    reach = min(float(srt[k - 1]), r2)
-    if reach > cand.r2 or float(srt[k]) <= reach:
-        return None
-    keep = np.flatnonzero(d2 <= reach)
-    near = float(srt[0]) if keep.size else math.inf
-    return cand.ids[s0 + keep], d2[keep], (near, float(srt[keep.size - 1]) if keep.size else 0.0)
