@@ -38,3 +38,12 @@ def test_learned_rows_and_the_plot(tmp_path, monkeypatch):
     rows += learned._uniform_rows((500,), naive=True)
     path = learned.plot(rows, tmp_path / "steps.png")
     assert path.stat().st_size > 10_000
+
+
+def test_the_forest_bench_compares_with_scipy_and_brute_force():
+    from lazyrl.bench import forest
+
+    rows = forest._rows_for("clustered", 3, 3000, True, np.random.default_rng(0))
+    assert [r["method"] for r in rows] == ["forest", "scipy-cKDTree", "brute-numpy"]
+    assert all(r["knn_us"] > 0 and r["b32_us"] > 0 for r in rows)
+    assert rows[0]["kernel_us"] > 0 and rows[0]["ins_us"] > 0

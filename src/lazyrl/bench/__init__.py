@@ -20,6 +20,7 @@ from typing import Any, TextIO
 from lazyrl.bench._common import Timing, format_table, machine_info, timeit
 
 BENCHMARKS: dict[str, str] = {
+    "forest": "lazyrl.bench.forest",
     "learned": "lazyrl.bench.learned",
     "memory": "lazyrl.bench.memory",
     "model": "lazyrl.bench.model",

@@ -3,15 +3,17 @@
 For n points (10k, 100k, 1M; quick: 10k, 100k) of four data sets — uniform in [0, 1]³ and
 [0, 1]⁵, and clustered in 3 and 5 dimensions (90 % in a Gaussian blob of sd 0.05 at the
 centre, 10 % uniform: a memory an agent filled is dense where it goes) — measured side by
-side for the forest, the scipy-based :class:`lazyrl.memory.index.NeighbourIndex` and brute
-force in numpy (up to 100k):
+side for the forest (which :class:`lazyrl.memory.index.NeighbourIndex` is), scipy's C++
+``cKDTree`` over the same points (static: it cannot insert) and brute force in numpy (up to
+100k):
 
 * ``build_s``: one batched insert of all n points;
 * ``knn_us``: one k-nearest query (k = 20, radius 0.3) from Python, queries drawn like the
   data; ``kernel_us`` (forest only): the same query from compiled code (:func:`knn_into` in
   a numba loop, no Python per query);
 * ``b32_us``: one call with a batch of 32 queries;
-* ``ins_us``: one insert, amortised over enough inserts to include the trees' merges.
+* ``ins_us`` (forest only): one insert, amortised over enough inserts to include the trees'
+  merges.
 
 Compile time of the kernels is measured in fresh processes (a cold numba cache, then warm).
 See docs/design.md §3.7 and §8.5: the index, and a benchmark beside every hot path.
@@ -29,11 +31,11 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from lazyrl.bench._common import format_table, timeit
 from lazyrl.memory.distances import sq_distances
 from lazyrl.memory.forest import Forest, knn_batch
-from lazyrl.memory.index import NeighbourIndex
 from lazyrl.types import FloatArray
 
 K, RADIUS, BATCH = 20, 0.3, 32
@@ -102,18 +104,23 @@ def _rows_for(kind: str, dim: int, n: int, quick: bool,
     f.add_batch(pts)
     t_f = time.perf_counter() - t0
     t0 = time.perf_counter()
-    ix = NeighbourIndex(dim)
-    ix.add_batch(pts)
+    tree = cKDTree(pts, leafsize=16)
     t_ix = time.perf_counter() - t0
-    a, b = f.knn(qs, K, RADIUS), ix.query_knn(qs, K, RADIUS, squared=True)
-    if not (np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])):
-        raise AssertionError(f"forest and NeighbourIndex disagree on {head}")
+
+    def scipy_knn(q: FloatArray, k: int, r: float) -> Any:
+        return tree.query(q, k, distance_upper_bound=r * (1 + 1e-9))
+
+    a, b = f.knn(qs, K, RADIUS), scipy_knn(qs, K, RADIUS)
+    if not np.allclose(np.sqrt(a[1]), b[0], rtol=1e-12, atol=0):
+        raise AssertionError(f"forest and cKDTree disagree on {head}")
     kern = _forest_kernel_us(f, qs, repeat)
+    b32 = qs[:BATCH]
     rows = [{**head, "build_s": round(t_f, 3),
              **_index_row("forest", f, f.knn, qs, new, repeat), "kernel_us": kern},
-            {**head, "build_s": round(t_ix, 3),
-             **_index_row("scipy-index", ix, lambda q, k, r: ix.query_knn(q, k, r, squared=True),
-                          qs, new, repeat)}]
+            {**head, "build_s": round(t_ix, 3), "method": "scipy-cKDTree",
+             "knn_us": _per_query(lambda q: scipy_knn(q, K, RADIUS), qs, repeat),
+             "b32_us": round(timeit(lambda: scipy_knn(b32, K, RADIUS), repeat=repeat).best
+                             * 1e6, 1)}]
     if n <= BRUTE_MAX:
         r2 = RADIUS * RADIUS
         t_b = timeit(lambda: _brute_knn(pts, qs[:BATCH], K, r2), repeat=repeat).best
@@ -156,7 +163,7 @@ def compile_times() -> dict[str, float]:
     return out
 
 
-def run(quick: bool = False, echo: bool = True) -> dict[str, Any]:
+def run(quick: bool = False, echo: bool = False) -> dict[str, Any]:
     """Run the forest benchmark; ``quick`` stops at 100k points and repeats less.
 
     Returns ``{"name", "rows", "compile", "notes"}``; ``echo`` prints the tables.
@@ -175,8 +182,8 @@ def run(quick: bool = False, echo: bool = True) -> dict[str, Any]:
     notes = [
         f"k={K}, radius={RADIUS}; times are microseconds per query (batch: per call of "
         f"{BATCH}) and per insert, best of several repeats, wall clock on a shared machine",
-        "the forest's answers equal NeighbourIndex's on every data set (checked here) and "
-        "brute force (tests/memory/test_forest.py)",
+        "the forest's distances equal cKDTree's on every data set (checked here) and its "
+        "answers equal brute force (tests/memory/test_forest.py)",
         "compile: fresh processes with an empty numba cache, then with it warm: "
         + ", ".join(f"{k}={v}" for k, v in comp.items()),
     ]

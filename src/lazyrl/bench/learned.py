@@ -183,7 +183,7 @@ def _uniform_rows(sizes: tuple[int, ...], naive: bool) -> list[dict[str, Any]]:
         a = rng.random((REPLAY + 1, 1))
         steps = [(s[i], a[i], -float(s[i + 1] @ s[i + 1]), s[i + 1], False)
                  for i in range(REPLAY)]
-        row: dict[str, Any] = {"memory": "uniform", "n": n, "trials": 0}
+        row: dict[str, Any] = {"memory": "uniform-3d", "n": n, "trials": 0}
         row["step_us"] = round(1e6 * _replay_compiled(copy.deepcopy(mem), steps, 0.99), 1)
         if naive and n <= 100_000:
             t_naive, diff = _replay_naive(copy.deepcopy(mem), steps, 0.99)
