@@ -286,21 +286,12 @@ class InstanceQ:
         neighbours: tuple[IntArray, FloatArray, FloatArray] | None = None,
         max_inserts: int | None = None,
     ) -> BatchUpdateResult:
-        """TD updates of many (s, a) pairs with *simultaneous* semantics.
-
-        All predictions and TD errors use the memory as it was before the batch; the
-        neighbours' changes ``α δ_r g_r`` of all rows are summed; then the rows that pass the
-        ``insert`` rule (against the pre-batch memory) are stored. With
-        ``"if_no_neighbour"`` a row is also skipped when an earlier stored row of the same
-        batch lies within ``min_distance · τ``. Equal to a loop of :meth:`update` when no two
-        rows share a neighbour and nothing is inserted.
-
-        ``alpha`` overrides the memory's step size for this batch (simulated backups);
-        ``neighbours`` is :meth:`smooth_dense` of the same rows on the memory as it is now,
-        when the caller has it (the prioritized planner computed it with the backups' TD
-        errors), and saves the query. ``max_inserts`` stores at most that many of the rows
-        that pass the rule, the first in batch order (a planner's insertion allowance).
-        """
+        """TD updates of many (s, a) pairs with *simultaneous* semantics
+        (:func:`lazyrl.memory.learning.update_batch`, docs/design.md §3.11): predictions and TD
+        errors from the memory before the batch, the rows' changes combined by
+        ``batch_update``, then the insertions. ``alpha`` overrides α for the batch;
+        ``neighbours`` is :meth:`smooth_dense` of the same rows on the unchanged memory;
+        ``max_inserts`` stores at most that many rows, the first in batch order."""
         return learning.update_batch(self, obs, actions, targets, insert, alpha, neighbours,
                                      max_inserts)
 
@@ -343,21 +334,10 @@ class InstanceQ:
         self, obs: ArrayLike, action: ArrayLike, reward: float, next_obs: ArrayLike,
         terminated: bool, gamma: float, explore_fn: Any = None,
     ) -> tuple[FloatArray | None, UpdateResult]:
-        """One real SARSA step of paper §2 in one call: what an agent does per environment step.
-
-        ``a′ = clip(explore_fn(greedy_action(s′)))`` (the greedy action when ``explore_fn``
-        is None), ``target = r + γ Q̂(s′, a′)`` (just ``r`` when ``terminated``: no search,
-        ``a′ = None``), then ``update(s, a, target)`` with novelty insertion. Exactly those
-        public calls in that order (the same numbers, tested), minus their repeated
-        validation. ``explore_fn(action (act_dim,)) -> action`` carries the agent's own
-        exploration noise and random stream.
-
-        Returns
-        -------
-        next_action : (act_dim,) array or None
-        result : UpdateResult
-            The update at (s, a).
-        """
+        """One real SARSA step of paper §2 in one call: ``a′ = clip(explore_fn(greedy(s′)))``,
+        ``target = r + γ Q̂(s′, a′)`` (``r`` and ``a′ = None`` when ``terminated``), then
+        :meth:`update` at (s, a) with novelty insertion; the same numbers as those public calls
+        (:func:`lazyrl.memory.acting.sarsa_step`). Returns ``(a′, UpdateResult)``."""
         return acting.sarsa_step(self, obs, action, reward, next_obs, terminated, gamma,
                                  explore_fn)
 
