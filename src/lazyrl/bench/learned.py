@@ -22,6 +22,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from lazyrl.action_search import greedy_actions
 from lazyrl.memory.qfunction import InstanceQ
 from lazyrl.types import FloatArray
 
@@ -38,9 +39,10 @@ class NaiveKR:
     """The memory's real step in plain numpy over all instances: the baseline.
 
     The same arithmetic as the memory (k nearest within the radius by (d², id), Gaussian
-    KR over them in id order, the centre-first grid plus the nearest states' actions, probe
-    refinement, TD update of the neighbours, novelty insertion), with every query a full
-    distance computation and sort. Works on copies of a memory's points and values.
+    KR over them in id order, the TD update of the neighbours, novelty insertion) and the
+    library's generic numpy search (the centre-first grid plus the nearest states' actions,
+    probe refinement), with every query a full distance computation and sort. Works on
+    copies of a memory's points and values.
     """
 
     def __init__(self, mem: InstanceQ) -> None:
@@ -69,24 +71,21 @@ class NaiveKR:
         return float(g @ (self.q[ids] - mem.q0)) + mem.q0, ids, g
 
     def greedy(self, zs: FloatArray) -> tuple[float, float]:
+        """The search of :func:`lazyrl.action_search.greedy_actions` (numpy) over this
+        smoother; returns (u, Q̂) with u in unit-box units."""
         mem = self.mem
+        lo, hi = mem._act_scaler.low, mem._act_scaler.high
         near, _ = self._knn(zs, mem.obs_dim)
-        cands = [*mem._grid_u[:, 0], *np.clip(self.pts[near[: mem.n_extra], -1], 0.0, 1.0)]
-        best_u, best_v = 0.0, -np.inf
-        for u in cands:
-            v = self.value(np.append(zs, u))[0]
-            if v > best_v:
-                best_u, best_v = float(u), v
-        h = 0.5 / (mem.n_grid - 1)
-        for _ in range(mem.grad_steps):
-            up, um = min(best_u + h, 1.0), max(best_u - h, 0.0)
-            vp, vm = self.value(np.append(zs, up))[0], self.value(np.append(zs, um))[0]
-            ub, vb = (up, vp) if vp >= vm else (um, vm)
-            if vb > best_v:
-                best_u, best_v = ub, vb
-            else:
-                h *= 0.5
-        return best_u, best_v
+        extra = lo + np.clip(self.pts[near[: mem.n_extra], mem.obs_dim:], 0.0, 1.0) * (hi - lo)
+
+        def q_fn(_obs: FloatArray, act: FloatArray) -> FloatArray:
+            u = (act[:, 0] - lo[0]) / (hi[0] - lo[0])
+            return np.array([self.value(np.append(zs, ui))[0] for ui in u])
+
+        acts, vals = greedy_actions(q_fn, zs[None], lo, hi, n_grid=mem.n_grid,
+                                    extra_candidates=extra[None], grad_steps=mem.grad_steps,
+                                    grid=mem._grid)
+        return float((acts[0, 0] - lo[0]) / (hi[0] - lo[0])), float(vals[0])
 
     def step(self, z: FloatArray, target: float) -> None:
         mem = self.mem
