@@ -1,5 +1,6 @@
 """Compiled kernel-regression kernels: Q̂ at one ψ, the greedy scalar-action search, the TD
-update (paper §2; docs/design.md §3.1–§3.2, §3.9, §3.14).
+update and the paper's cheap action â (paper §2; docs/design.md §3.1–§3.2, §3.9, §3.14,
+§3.16).
 
 Each kernel does a whole query in one call, with no Python in its loops, so the cost of a
 real SARSA step is arithmetic, not interpreter overhead (a greedy search of 32 evaluated
