@@ -88,17 +88,6 @@ def _parser() -> _Parser:
     rep.add_argument("--jobs", type=_positive, help="parallel worker processes")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
 
-    convert = sub.add_parser(
-        "convert", help="convert a lazyrl 0.1 pickle checkpoint (one you trust) to the safe "
-        "format", description="Convert a checkpoint saved by lazyrl 0.1 (a pickle) into "
-        "the current format (JSON and .npy arrays with a SHA-256, docs/checkpoints.md). "
-        "Unpickling can run code hidden in the file, so nothing is read without --trust; "
-        "even then only lazyrl's own classes and numpy's constructors are resolved.")
-    convert.add_argument("source", help="the old pickle checkpoint")
-    convert.add_argument("target", help="where to write the converted checkpoint")
-    convert.add_argument("--trust", action="store_true",
-                         help="I wrote this file myself (or trust who did): unpickle it")
-
     bench = sub.add_parser("bench", help="run a benchmark and write its JSON")
     bench.add_argument("name")
     bench.add_argument("--out", help="the JSON file (default bench-<name>.json)")
@@ -185,20 +174,6 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_convert(args: argparse.Namespace) -> int:
-    from lazyrl.checkpoint import convert_pickle_checkpoint
-
-    if not args.trust:
-        raise _BadInput(f"refusing to unpickle {args.source}: a pickle can run any code; if "
-                        "you trust the file, add --trust")
-    try:
-        path = convert_pickle_checkpoint(args.source, args.target, trust=True)
-    except FileNotFoundError as exc:
-        raise _BadInput(f"no such file: {exc.filename}") from None
-    print(f"wrote {path}")
-    return 0
-
-
 def _cmd_bench(args: argparse.Namespace) -> int:
     from lazyrl.bench import run_benchmark
 
@@ -232,7 +207,6 @@ def _main(argv: Sequence[str] | None, run_failed: type[Exception]) -> int:
             "plot": lambda: _cmd_plot(args),
             "reproduce": lambda: _cmd_reproduce(args),
             "bench": lambda: _cmd_bench(args),
-            "convert": lambda: _cmd_convert(args),
         }
         return commands[args.command]()
     except SystemExit as exc:  # --help and --version exit through argparse

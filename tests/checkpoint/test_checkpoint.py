@@ -24,7 +24,6 @@ from lazyrl.agents.instance_sarsa import InstanceSarsa
 from lazyrl.checkpoint import (
     FORMAT_VERSION,
     checkpoint_info,
-    convert_pickle_checkpoint,
     load_agent,
     same_state,
     save_agent,
@@ -74,36 +73,29 @@ class _Marker:
 def test_a_malicious_pickle_is_refused_before_anything_runs(tmp_path: Path) -> None:
     marker = tmp_path / "pwned"
     bad = tmp_path / "evil.ckpt"
-    bad.write_bytes(pickle.dumps({"magic": "lazyrl-agent-checkpoint", "version": 1,
-                                  "agent": _Marker(marker)}, protocol=pickle.HIGHEST_PROTOCOL))
+    blob = pickle.dumps({"magic": "lazyrl-agent-checkpoint", "version": 1,
+                         "agent": _Marker(marker)}, protocol=pickle.HIGHEST_PROTOCOL)
+    bad.write_bytes(blob)
     for load in (lazyrl.load_agent, BaseAgent.load, InstanceSarsa.load):
-        with pytest.raises(ValueError, match=r"pickle.*lazyrl convert --trust"):
+        with pytest.raises(ValueError, match=r"pickle checkpoint from lazyrl 0\.1.*never reads"):
             load(bad)
-    with pytest.raises(PermissionError, match="can run any code"):
-        convert_pickle_checkpoint(bad, tmp_path / "out.ckpt")
-    # even when trusted, the restricted unpickler refuses os.system before calling it
-    with pytest.raises(ValueError, match=r"names (posix|os)\.system"):
-        convert_pickle_checkpoint(bad, tmp_path / "out.ckpt", trust=True)
     assert not marker.exists()
-    assert not (tmp_path / "out.ckpt").exists()
+    assert bad.read_bytes() == blob  # left as it was
 
 
-def test_the_cli_converts_only_with_trust(tmp_path: Path) -> None:
+def test_no_command_reads_a_pickle(tmp_path: Path) -> None:
+    """lazyrl 0.1 had ``lazyrl convert --trust``, which unpickled an old checkpoint; files
+    from users are never unpickled, so the command is gone."""
     agent, _ = _learned("kr-q")
     old = tmp_path / "old.pkl"
     with old.open("wb") as fh:  # what lazyrl 0.1's save wrote
         pickle.dump({"magic": "lazyrl-agent-checkpoint", "version": 1,
                      "class": "lazyrl.agents.instance_sarsa.InstanceSarsa", "agent": agent}, fh)
-    new = tmp_path / "new.ckpt"
-    run = [sys.executable, "-m", "lazyrl", "convert", str(old), str(new)]
+    run = [sys.executable, "-m", "lazyrl", "convert", str(old), str(tmp_path / "new.ckpt"),
+           "--trust"]
     refused = subprocess.run(run, capture_output=True, text=True, check=False)
-    assert refused.returncode == 2 and "--trust" in refused.stderr and not new.exists()
-    done = subprocess.run([*run, "--trust"], capture_output=True, text=True, check=False)
-    assert done.returncode == 0, done.stderr
-    loaded = load_agent(new)
-    assert same_state(loaded, agent)
-    obs = np.array([0.3, -0.1])
-    np.testing.assert_array_equal(loaded.predict(obs), agent.predict(obs))
+    assert refused.returncode == 2 and "invalid choice: 'convert'" in refused.stderr
+    assert not (tmp_path / "new.ckpt").exists()
 
 
 def test_the_file_is_json_and_npy_that_numpy_reads_without_pickle(tmp_path: Path) -> None:

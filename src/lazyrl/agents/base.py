@@ -200,7 +200,7 @@ class BaseAgent(abc.ABC):
         ------
         ValueError
             If the file is not a lazyrl checkpoint, is damaged or edited (its SHA-256
-            fails), is a pickle from lazyrl 0.1 (the message says how to convert it), or
+            fails), is a pickle from lazyrl 0.1 (never read), or
             holds an agent of another class than ``cls``.
         """
         from lazyrl.checkpoint import load_agent

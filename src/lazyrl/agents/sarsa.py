@@ -181,7 +181,7 @@ class SarsaAgent(BaseAgent):
     # -- BaseAgent hooks ----------------------------------------------------------------
 
     def _check_obs(self, obs: Any, name: str = "observation") -> FloatArray:
-        if self._obs_box is None:  # an agent converted from before the box existed
+        if self._obs_box is None:  # a checkpoint saved before the box existed
             self._obs_box = observation_box(self.observation_space, self.obs_low, self.obs_high)
         return np.clip(super()._check_obs(obs, name), *self._obs_box)
 

@@ -7,8 +7,8 @@ name. Nothing in the file is ever unpickled, imported or called by name: the for
 (:mod:`lazyrl.checkpoint.archive`, :mod:`lazyrl.checkpoint.state`,
 :mod:`lazyrl.checkpoint.tables`; ``docs/checkpoints.md``)
 holds data only, and every class and function it may name comes from a fixed table in
-code. Checkpoints from lazyrl 0.1 were pickles; :func:`convert_pickle_checkpoint`
-(``lazyrl convert --trust``) turns one that you trust into this format.
+code. Checkpoints from lazyrl 0.1 were pickles; they are refused, never read (reading a
+pickle can run code hidden in it).
 """
 
 from __future__ import annotations
@@ -31,7 +31,6 @@ __all__ = [
     "FORMAT_VERSION",
     "agent_name",
     "checkpoint_info",
-    "convert_pickle_checkpoint",
     "load_agent",
     "register_checkpoint_class",
     "same_state",
@@ -135,8 +134,8 @@ def load_agent(path: str | os.PathLike[str]) -> Any:
     FileNotFoundError
         If there is no such file.
     ValueError
-        Naming the file and the problem: not a checkpoint, a pickle from lazyrl 0.1 (the
-        message says how to convert it), damaged or edited bytes, another format version,
+        Naming the file and the problem: not a checkpoint, a pickle from lazyrl 0.1 (never
+        read), damaged or edited bytes, another format version,
         an unknown agent name, or a state that does not make a consistent agent.
     """
     from lazyrl.agents.registry import agent_spec
@@ -171,33 +170,3 @@ def same_state(a: Any, b: Any) -> bool:
     tree_a, arrays_a = encode(a)
     tree_b, arrays_b = encode(b)
     return bool(tree_a == tree_b and arrays_equal(arrays_a, arrays_b))
-
-
-def convert_pickle_checkpoint(
-    source: str | os.PathLike[str], target: str | os.PathLike[str], *, trust: bool = False
-) -> Path:
-    """Convert a lazyrl 0.1 pickle checkpoint into this format.
-
-    Unpickling can run code hidden in the file, so this refuses unless ``trust=True`` —
-    say so only for files you wrote yourself. Even then the unpickler resolves only the
-    classes and functions of lazyrl's checkpoint tables and the few numpy and builtin
-    constructors a lazyrl 0.1 checkpoint uses; anything else (``os.system``, an import)
-    is refused before it is called.
-
-    Raises
-    ------
-    PermissionError
-        Without ``trust=True``.
-    ValueError
-        If ``source`` is not a lazyrl 0.1 checkpoint, or names anything outside the tables.
-    """
-    from lazyrl.checkpoint.legacy import read_pickle_checkpoint
-
-    if trust is not True:
-        raise PermissionError(
-            f"refusing to unpickle {source}: a pickle can run any code. Convert it only if "
-            "you trust it, with trust=True (lazyrl convert --trust)")
-    agent = read_pickle_checkpoint(Path(source))
-    out = save_agent(agent, target)
-    load_agent(out)  # what was written reads back
-    return out

@@ -109,16 +109,16 @@ def read_archive(path: str | os.PathLike[str]) -> tuple[dict[str, Any], list[np.
         If there is no file at ``path``.
     ValueError
         Naming the file, when it is not a lazyrl checkpoint, is a pickle from an older
-        lazyrl (with how to convert it), is truncated, or fails its checksum.
+        lazyrl (never read), is truncated, or fails its checksum.
     """
     path = Path(path)
     with path.open("rb") as fh:
         head = fh.read(4)
     if head[:1] == _PICKLE_PROTOCOL_2_PLUS:
         raise ValueError(
-            f"{path} is a pickle checkpoint from lazyrl 0.1: loading a pickle can run any "
-            "code, so lazyrl no longer does. If you trust the file (you wrote it yourself), "
-            f"convert it once with: lazyrl convert --trust {path} NEW_PATH")
+            f"{path} is a pickle checkpoint from lazyrl 0.1: reading a pickle can run any "
+            "code hidden in it, so lazyrl never reads one and cannot convert it; the file is "
+            "left as it is. Save the agent again from the code that made it, or learn anew")
     if head != _ZIP_MAGIC:
         raise ValueError(f"{path} is not a lazyrl checkpoint (it does not start like one)")
     try:
