@@ -217,7 +217,7 @@ def _greedy_compiled(mem: InstanceQ, zs: FloatArray,
     u, v = greedy_scalar(mem._psi.kernel_args(), mem._state.kernel_args(), mem._psi._pts, mem._q,
                          np.ascontiguousarray(zs), mem._grid_u[:, 0], np.ascontiguousarray(eu),
                          mem.n_extra, mem.grad_steps, mem.k, mem._r2, mem._neg_inv_tau2, mem.q0)
-    mem.n_local_ += 1
+    mem.n_local_ += 1  # a search answered without the ψ fallback
     return lo + u * (hi - lo), float(v)
 
 

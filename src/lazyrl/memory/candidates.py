@@ -52,8 +52,8 @@ class StateCandidates:
         The first action coordinate, ``ds2`` and a buffer for the values, padded with
         ``inf`` (``0`` for the values) so that window gathers never index out of range.
     stamp : int
-        The memory's slot count when the set was last brought up to date (later slots are
-        merged in lazily, :func:`refresh`).
+        The memory's slot count when the set was gathered (a search reuses the set only
+        while nothing has been stored since).
     """
 
     __slots__ = ("a_pad", "act", "ds2", "ds2_pad", "half", "ids", "q_pad", "r2", "stamp", "zs")
@@ -97,28 +97,6 @@ def gather(state_index: NeighbourIndex, psi_points: FloatArray, zs: FloatArray, 
     # the state index holds, so the same squared distances bit for bit)
     return StateCandidates(zs, r2, ids, sq_distances(rows[:, :obs_dim], zs), rows[:, obs_dim:],
                            state_index.size)
-
-
-def refresh(cand: StateCandidates, state_points: FloatArray, psi_points: FloatArray,
-            size: int, obs_dim: int) -> None:
-    """Merge the instances stored in slots ``cand.stamp .. size − 1`` into the set (in place).
-
-    Only valid while no slot was reused (the memory drops its sets on eviction).
-    """
-    if size == cand.stamp:
-        return
-    new = np.arange(cand.stamp, size)
-    ds2 = sq_distances(state_points[new], cand.zs)
-    near = ds2 <= cand.r2
-    cand.stamp = size
-    if not near.any():
-        return
-    new, ds2 = new[near], ds2[near]
-    ids = np.concatenate((cand.ids, new))
-    by_id = np.argsort(ids)
-    StateCandidates.__init__(cand, cand.zs, cand.r2, ids[by_id],
-                             np.concatenate((cand.ds2, ds2))[by_id],
-                             np.concatenate((cand.act, psi_points[new, obs_dim:]))[by_id], size)
 
 
 def nearest_states(ds2: FloatArray, ids: IntArray, m: int) -> IntArray:

@@ -79,11 +79,9 @@ class NeighbourIndex(Forest):
         """
         return self._candidates(self._check_points(q, "q"), k, radius)
 
-    def _candidates(self, qb: FloatArray, k: int, radius: float | None,
-                    mask_radius: bool = True) -> tuple[IntArray, FloatArray, FloatArray]:
-        """:meth:`candidates` for validated queries (``mask_radius`` is kept for callers:
-        the rows are exact, so points past the radius are never among them)."""
-        del mask_radius
+    def _candidates(self, qb: FloatArray, k: int, radius: float | None
+                    ) -> tuple[IntArray, FloatArray, FloatArray]:
+        """:meth:`candidates` for validated queries."""
         ids, d2 = self.knn(qb, k, radius)
         r2 = np.inf if radius is None else float(radius) ** 2
         full = np.isfinite(d2[:, -1])

@@ -17,7 +17,7 @@ import numpy as np
 
 from lazyrl.memory.forest_query import knn_into
 from lazyrl.memory.index import IntArray
-from lazyrl.memory.smoothers import dense_select, smoother_coefficients
+from lazyrl.memory.smoothers import smoother_coefficients
 from lazyrl.types import FloatArray
 
 if TYPE_CHECKING:
@@ -63,24 +63,10 @@ def coefficients(mem: InstanceQ, zq: FloatArray, ids: IntArray, d2: FloatArray) 
 
 
 def exact_smoother(mem: InstanceQ, z: FloatArray) -> tuple[IntArray, FloatArray, FloatArray]:
-    """ψ-index k-nearest smoother at scaled points ``z (m, dim)``: ids, d2, g ``(m, K)``.
-
-    Dense over the index's candidates (non-neighbours carry ``d2 = inf``, ``g = 0``); rows
-    the fast selection cannot prove exact (ties, see
-    :func:`~lazyrl.memory.smoothers.dense_select`) are redone by the sorted query.
-    """
-    reach = mem.radius * mem.tau
-    ids, d2, bound2 = mem._psi._candidates(z, mem.k + 1, reach, mask_radius=False)
-    d2, exact = dense_select(d2, mem.k, mem._r2, bound2)
-    if not exact.all():
-        bad = np.flatnonzero(~exact)
-        ids_b, d2_b = mem._psi.query_knn(z[bad], mem.k, reach, squared=True)
-        width = ids.shape[1]
-        ids = ids.copy()
-        ids[bad] = -1
-        d2[bad] = np.inf
-        ids[bad, : mem.k] = ids_b[:, :width]
-        d2[bad, : mem.k] = d2_b[:, :width]
+    """ψ-index k-nearest smoother at scaled points ``z (m, dim)``: ids, d2, g ``(m, k)``,
+    the k nearest within the kernel radius by (d2, id) from one compiled query per row
+    (−1, ``inf`` and ``g = 0`` where fewer qualify)."""
+    ids, d2 = mem._psi.knn(z, mem.k, mem.radius * mem.tau)
     return ids, d2, mem._coefficients(z, ids, d2)
 
 

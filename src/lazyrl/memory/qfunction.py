@@ -14,9 +14,9 @@ every answer equals the exact k-nearest smoother (tested against brute force).
 
 A single ψ's neighbours are one compiled query of the ψ index (:mod:`lazyrl.memory.
 neighbours`); the default smoother's greedy search over a scalar action is one compiled call
-(:mod:`lazyrl.memory.kr_kernels`). Cache (exact; dropped on eviction and on
-:meth:`InstanceQ.add_instances`): the candidate sets of the last two searched states of the
-other searches, which take in the instances stored since they were built when next used.
+(:mod:`lazyrl.memory.kr_kernels`). Cache (dropped on eviction and on
+:meth:`InstanceQ.add_instances`): the candidate sets of the last two states the other
+searches searched, reused only while nothing has been stored since.
 """
 
 from __future__ import annotations
@@ -227,12 +227,7 @@ class InstanceQ:
         zs, za = self._scale(obs, actions)
         ids, d2, g = self._exact(np.concatenate(
             [np.broadcast_to(zs, (za.shape[0], self.obs_dim)), za], axis=1))
-        if ids.shape[1] > self.k:  # a dense candidate row: keep its (at most k) neighbours
-            pos = np.argpartition(d2, self.k - 1, axis=1)[:, : self.k]
-            ids = np.take_along_axis(ids, pos, axis=1)
-            d2 = np.take_along_axis(d2, pos, axis=1)
-            g = np.take_along_axis(g, pos, axis=1)
-        return np.where(np.isfinite(d2), ids, -1), np.where(np.isfinite(d2), g, 0.0)
+        return ids, np.where(np.isfinite(d2), g, 0.0)
 
     def smooth_dense(
         self, obs: ArrayLike, actions: ArrayLike
