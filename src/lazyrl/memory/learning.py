@@ -166,7 +166,20 @@ def update_batch(
         reach = np.bincount(inv, weights=np.abs(g[valid]), minlength=uniq.size)
         dq_sum = dq_sum / np.maximum(reach, 1.0)
         mem._q[uniq] += dq_sum
-    wants = wants_insert(mem, insert, td, np.min(d2, axis=1, initial=np.inf))
+    return insert_rows(mem, z, tg, preds, td, ids, g, np.min(d2, axis=1, initial=np.inf),
+                       uniq, dq_sum, insert, max_inserts)
+
+
+def insert_rows(
+    mem: InstanceQ, z: FloatArray, tg: FloatArray, preds: FloatArray, td: FloatArray,
+    ids: IntArray, g: FloatArray, nearest2: FloatArray, uniq: IntArray, dq_sum: FloatArray,
+    insert: str, max_inserts: int | None,
+) -> BatchUpdateResult:
+    """The insertion tail of :func:`update_batch`, after its TD updates were applied: store
+    the rows of scaled ψ ``z (b, dim)`` that ``insert`` wants (judged on the pre-batch
+    ``td`` and ``nearest2``), at most ``max_inserts``, and return the batch's result with the
+    new instances appended to the changed ``uniq`` / ``dq_sum``."""
+    wants = wants_insert(mem, insert, td, nearest2)
     rows = np.flatnonzero(wants)
     if insert == "if_no_neighbour" and rows.size > 1:
         keep: list[int] = []
