@@ -23,6 +23,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from lazyrl.memory.backup_kernels import backup_round, fusable
 from lazyrl.types import FloatArray
 
 NEXT_ACTIONS = ("cheap", "best-of", "greedy")
@@ -217,12 +218,28 @@ def model_backup(memory: Any, model: MeanModel, obs: ArrayLike, actions: ArrayLi
 
     Notes
     -----
-    Cost: ``mean_next``, ``cheap_action``, ``predict`` and ``update_batch``, one batched call
-    each, whatever ``b`` (fewer when ``outcome`` / ``next_acts`` are given).
+    Cost: ``mean_next`` and, for the Gaussian kernel's KR with the ``"cheap"`` or
+    ``"best-of"`` rule, one compiled call for the whole round
+    (:func:`lazyrl.memory.backup_kernels.backup_round`: next actions, targets and the TD
+    updates) plus the insertions; otherwise ``cheap_action``, ``predict`` and
+    ``update_batch``, one batched call each, whatever ``b``.
     """
     s = np.atleast_2d(np.asarray(obs, dtype=np.float64))
     a = np.atleast_2d(np.asarray(actions, dtype=np.float64))
     nxt, r, p = model.mean_next(s, a) if outcome is None else outcome
+    if fusable(memory, next_action, next_acts, q_next):
+        grid = None
+        if next_action == "best-of" and next_acts is None and q_next is None:
+            box = memory.scaler
+            grid = _action_set(box.low[memory.obs_dim:], box.high[memory.obs_dim:],
+                               BEST_OF_GRID)
+        y, res = backup_round(memory, s, a, (nxt, r, p), gamma, next_action=next_action,
+                              grid=grid, next_acts=next_acts, q_next=q_next,
+                              neighbours=neighbours, alpha=alpha, insert=insert,
+                              max_inserts=max_inserts)
+        return BackupResult(y, res.td_errors, res.indices, res.delta_q,
+                            int(np.count_nonzero(res.inserted)), np.atleast_2d(nxt),
+                            np.atleast_1d(np.asarray(p, dtype=np.float64)))
     nxt = np.atleast_2d(np.asarray(nxt, dtype=np.float64))
     r = np.atleast_1d(np.asarray(r, dtype=np.float64))
     p = np.atleast_1d(np.asarray(p, dtype=np.float64))
