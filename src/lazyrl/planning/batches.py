@@ -111,13 +111,15 @@ class DenseNeighbours(NamedTuple):
         """Row-stack sets of different widths, padding with non-neighbours (id −1,
         ``d2 = inf``, ``g = 0``)."""
         width = max(max(p.ids.shape[1] for p in parts), 1)
-
-        def pad(x: Any, fill: float) -> Any:
-            return np.pad(x, ((0, 0), (0, width - x.shape[1])), constant_values=fill)
-
-        ids = np.concatenate([pad(p.ids, -1) for p in parts]).astype(np.int64)
-        d2 = np.concatenate([pad(p.d2, np.inf) for p in parts])
-        g = np.concatenate([pad(p.g, 0.0) for p in parts])
+        rows = sum(p.ids.shape[0] for p in parts)
+        ids = np.full((rows, width), -1, dtype=np.int64)
+        d2 = np.full((rows, width), np.inf)
+        g = np.zeros((rows, width))
+        r = 0
+        for p in parts:  # one block copy per part (np.pad per array cost ~100 µs a round)
+            n, w = p.ids.shape
+            ids[r:r + n, :w], d2[r:r + n, :w], g[r:r + n, :w] = p.ids, p.d2, p.g
+            r += n
         return DenseNeighbours(ids, d2, g)
 
 
