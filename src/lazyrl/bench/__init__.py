@@ -25,6 +25,7 @@ BENCHMARKS: dict[str, str] = {
     "memory": "lazyrl.bench.memory",
     "model": "lazyrl.bench.model",
     "planning": "lazyrl.bench.planning",
+    "summary": "lazyrl.bench.summary",
 }
 """Benchmark name → module; each module has ``run(quick=False) -> dict``."""
 
