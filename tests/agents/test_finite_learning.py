@@ -36,13 +36,13 @@ expert structure (cart-centering's: its variables line up with the script's 2 + 
 BOUNDS = ([-1.0, -1.0], [1.0, 1.0])
 BIG = float(np.finfo(np.float64).max)
 
-NOT_STATE = ("agent.observation_space", "agent.history_", "agent.memory._cands",
-             "agent.memory._cache", "agent.memory._psi._pts", "agent.memory._state._pts")
+NOT_STATE = ("agent.observation_space", "agent.history_", "agent.memory.search._cands",
+             "agent.memory.store.psi._pts", "agent.memory.store.state._pts")
 """Paths that hold no learned state or hold infinities by design: the space's own bounds
 (the env's, infinite here), the trial records (NaN marks a statistic with no sample), the
 memory's caches and the indexes' unused buffer rows (the live ones are checked through
 ``memory.points_``)."""
-LEGIT_INF = ("agent.planner.last_change_", "agent.memory._reach2", "agent.model._y_min",
+LEGIT_INF = ("agent.planner.last_change_", "agent.memory.search._reach2", "agent.model._y_min",
              "agent.model._y_max")
 """Scalars that are infinite by definition before their first use (checked finite after)."""
 

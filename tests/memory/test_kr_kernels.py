@@ -36,15 +36,15 @@ def _buffers(m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def test_predict_and_td_update_equal_instance_q():
     mem, rng = _walked_memory(1500, seed=3)
-    fa, n = mem._psi.kernel_args(), mem._psi.size
+    fa, n = mem.store.psi.kernel_args(), mem.store.psi.size
     ninv = -1.0 / mem.tau**2
     for _ in range(60):
         s = rng.uniform(OBS_LO, OBS_HI) * 0.5
         a = rng.uniform(-1.0, 1.0, size=1)
         z = mem.scaler.transform(np.concatenate([s, a])[None])[0]
-        v, c = K.kr_predict(fa, mem._q, z, mem.k, mem._r2, ninv, mem.q0, *_buffers(mem.k))
+        v, c = K.kr_predict(fa, mem.store.values, z, mem.k, mem._r2, ninv, mem.q0, *_buffers(mem.k))
         assert abs(v - float(np.ravel(mem.predict(s, a))[0])) <= 1e-12
-        values = mem._q.copy()
+        values = mem.store.values.copy()
         ids, d2, g = _buffers(mem.k)
         dq = np.empty(mem.k)
         pred, c, near2 = K.kr_td_update(fa, values, z, 0.7, mem.alpha, mem.k, mem._r2, ninv,
@@ -53,7 +53,7 @@ def test_predict_and_td_update_equal_instance_q():
         assert abs(pred - res.prediction) <= 1e-12
         order = np.argsort(res.indices)
         np.testing.assert_array_equal(np.sort(ids[:c][g[:c] != 0]), res.indices[order])
-        np.testing.assert_allclose(values[: n], mem._q[: n], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(values[: n], mem.store.values[: n], rtol=0, atol=1e-12)
         if c:
             assert near2 == d2[:c].min()
 
@@ -97,8 +97,9 @@ def test_greedy_scalar_equals_instance_q_greedy_action(seed):
         s = rng.uniform(OBS_LO, OBS_HI) * 0.6
         zs = mem._obs_scaler.transform(s[None])[0]
         extra = mem._act_scaler.transform(rng.uniform(-1, 1, size=(2, 1)))[:, 0]
-        u, v = K.greedy_scalar(mem._psi.kernel_args(), mem._state.kernel_args(), mem._psi._pts,
-                               mem._q, zs, grid_u, extra, mem.n_extra, mem.grad_steps, mem.k,
+        st = mem.store
+        u, v = K.greedy_scalar(st.psi_args(), st.state_args(), st.psi_rows, st.values, zs,
+                               grid_u, extra, mem.n_extra, mem.grad_steps, mem.k,
                                mem._r2, -1.0 / mem.tau**2, mem.q0)
         a_ref, v_ref = mem.greedy_action(s, extra_candidates=mem._act_scaler.inverse_transform(
             extra[:, None]))
@@ -107,10 +108,8 @@ def test_greedy_scalar_equals_instance_q_greedy_action(seed):
 
 
 def test_the_compiled_cheap_action_equals_the_numpy_one():
-    from lazyrl.memory.acting import cheap_numpy
-
     mem, rng = _walked_memory(1500, seed=4)
     s = np.vstack([rng.uniform(OBS_LO, OBS_HI, size=(60, 2)) * 0.7,
                    [[50.0, 50.0]]])  # a state with no neighbour gets the box centre
-    np.testing.assert_allclose(mem.cheap_action(s), cheap_numpy(mem, s), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(mem.cheap_action(s), mem.search.cheap_numpy(s), rtol=0, atol=1e-12)
     assert mem.cheap_action(s)[-1, 0] == 0.0

@@ -46,17 +46,14 @@ class NaiveKR:
     """
 
     def __init__(self, mem: InstanceQ) -> None:
-        n = mem._psi.size
-        alive = mem._psi.alive
         self.mem = mem
-        self.pts = mem._psi.points[:n][alive].copy()
-        self.q = mem._q[:n][alive].copy()
+        self.pts, self.q = mem.store.live()
 
     def _knn(self, z: FloatArray, dims: int) -> tuple[np.ndarray, np.ndarray]:
         d = self.pts[:, :dims] - z[:dims]
         d2 = (d * d).sum(axis=1)
         order = np.lexsort((np.arange(d2.size), d2))[: self.mem.k]
-        order = order[d2[order] <= self.mem._r2]
+        order = order[d2[order] <= self.mem.smoothing.r2]
         return order, d2[order]
 
     def value(self, z: FloatArray) -> tuple[float, np.ndarray, np.ndarray]:
@@ -66,7 +63,7 @@ class NaiveKR:
             return mem.q0, ids, ids.astype(float)
         by_id = np.argsort(ids)
         ids, d2 = ids[by_id], d2[by_id]
-        w = np.exp(d2 * mem._neg_inv_tau2)
+        w = np.exp(d2 * mem.smoothing.neg_inv_tau2)
         g = w / max(float(w.sum()), 1e-300)
         return float(g @ (self.q[ids] - mem.q0)) + mem.q0, ids, g
 
@@ -74,7 +71,7 @@ class NaiveKR:
         """The search of :func:`lazyrl.action_search.greedy_actions` (numpy) over this
         smoother; returns (u, Q̂) with u in unit-box units."""
         mem = self.mem
-        lo, hi = mem._act_scaler.low, mem._act_scaler.high
+        lo, hi = mem.act_scaler.low, mem.act_scaler.high
         near, _ = self._knn(zs, mem.obs_dim)
         extra = lo + np.clip(self.pts[near[: mem.n_extra], mem.obs_dim:], 0.0, 1.0) * (hi - lo)
 
@@ -84,14 +81,14 @@ class NaiveKR:
 
         acts, vals = greedy_actions(q_fn, zs[None], lo, hi, n_grid=mem.n_grid,
                                     extra_candidates=extra[None], grad_steps=mem.grad_steps,
-                                    grid=mem._grid)
+                                    grid=mem.search.grid)
         return float((acts[0, 0] - lo[0]) / (hi[0] - lo[0])), float(vals[0])
 
     def step(self, z: FloatArray, target: float) -> None:
         mem = self.mem
         pred, ids, g = self.value(z)
         self.q[ids] += mem.alpha * (target - pred) * g
-        far = ids.size == 0 or float(((self.pts[ids] - z) ** 2).sum(axis=1).min()) > mem._min_d2
+        far = ids.size == 0 or float(((self.pts[ids] - z) ** 2).sum(axis=1).min()) > mem.rule.min_d2
         if abs(target - pred) > mem.epsilon or far:
             self.pts = np.vstack([self.pts, z])
             self.q = np.append(self.q, target)
@@ -114,14 +111,14 @@ def _replay_naive(mem: InstanceQ, steps: list[tuple[Any, ...]], gamma: float
     naive = NaiveKR(mem)
     diff = 0.0
     for s, *_ in steps[:20]:
-        zs = mem._obs_scaler.transform(np.asarray(s)[None])[0]
+        zs = mem.obs_scaler.transform(np.asarray(s)[None])[0]
         diff = max(diff, abs(naive.greedy(zs)[1] - float(mem.greedy_action(s)[1])))
     t0 = time.perf_counter()
     for s, a, r, s2, term in steps:
         z = mem.scaler.transform(np.concatenate([s, a])[None])[0]
         target = r
         if not term:
-            zs2 = mem._obs_scaler.transform(np.asarray(s2)[None])[0]
+            zs2 = mem.obs_scaler.transform(np.asarray(s2)[None])[0]
             u, _ = naive.greedy(zs2)
             target = r + gamma * naive.value(np.append(zs2, u))[0]
         naive.step(z, target)

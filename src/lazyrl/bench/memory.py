@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from lazyrl.bench._common import timeit
+from lazyrl.memory.learning import store
 from lazyrl.memory.qfunction import InstanceQ
 
 DIM_S, DIM_A = 3, 1
@@ -96,11 +97,10 @@ def _insert_cost(mem: InstanceQ, count: int, rng: np.random.Generator) -> tuple[
     none = np.zeros(0, dtype=np.int64)
     t0 = time.perf_counter()
     for i in range(count):
-        mem._insert(z[i], 0.0, protect=none)
+        store(mem, z[i], 0.0, protect=none)
     per = (time.perf_counter() - t0) / count
     t0 = time.perf_counter()
-    mem._psi.rebuild()  # everything into one tree per index (inserts merge smaller trees)
-    mem._state.rebuild()
+    mem.store.rebuild()  # everything into one tree per index (inserts merge smaller trees)
     return per, time.perf_counter() - t0
 
 
@@ -113,12 +113,12 @@ def _row(n: int, quick: bool, rng: np.random.Generator) -> dict[str, Any]:
 
     def single() -> None:
         i = state["i"] = (state["i"] + 1) % 1000
-        mem._drop_caches()
+        mem.search.forget_balls()
         mem.predict(q[i, :DIM_S], q[i, DIM_S:])
 
     def greedy() -> None:
         i = state["i"] = (state["i"] + 1) % 1000
-        mem._drop_caches()
+        mem.search.forget_balls()
         mem.greedy_action(q[i, :DIM_S])
 
     reps = 3 if quick else 5
@@ -133,7 +133,7 @@ def _row(n: int, quick: bool, rng: np.random.Generator) -> dict[str, Any]:
     # correctness beside speed: the memory's prediction equals the brute-force one
     check = np.max(np.abs(mem.predict(q[:50, :DIM_S], q[:50, DIM_S:])
                           - _brute_predict(pts, vals, q[:50], k, r2, tau)))
-    threshold = mem._psi._threshold()
+    threshold = mem.store.psi.batch_threshold
     steps = 300 if quick else max(2000, 2 * threshold)
     t_step, c_step, ins_rate = _sarsa_steps(mem, steps, rng)
     t_fused, c_fused, _ = _sarsa_steps(mem, steps, rng, fused=True)

@@ -60,20 +60,20 @@ def check_memory(memory: Any, obs_dim: int, act_dim: int) -> None:
     _need(isinstance(memory, InstanceQ), "memory must be an InstanceQ")
     _need((memory.obs_dim, memory.act_dim, memory.dim) == (obs_dim, act_dim, obs_dim + act_dim),
           "memory dimensions do not match the agent's spaces")
-    for scaler, n, name in ((memory._obs_scaler, obs_dim, "observation"),
-                            (memory._act_scaler, act_dim, "action")):
+    for scaler, n, name in ((memory.obs_scaler, obs_dim, "observation"),
+                            (memory.act_scaler, act_dim, "action")):
         _need(scaler.low.shape == (n,) and scaler.high.shape == (n,),
               f"memory {name} bounds have the wrong shape")
         _need(bool(np.all(scaler.high > scaler.low)), f"memory {name} bounds are empty")
         _finite(scaler.scale, f"memory {name} scale")
-    check_index(memory._psi, obs_dim + act_dim, "memory ψ index")
-    check_index(memory._state, obs_dim, "memory state index")
-    psi, state = memory._psi, memory._state
+    psi, state = memory.store.psi, memory.store.state
+    check_index(psi, obs_dim + act_dim, "memory ψ index")
+    check_index(state, obs_dim, "memory state index")
     _need(psi.size == state.size and bool(np.array_equal(psi.alive, state.alive)),
           "memory ψ and state indexes disagree on their instances")
     _need(bool(np.array_equal(psi.points[psi.alive][:, :obs_dim], state.points[state.alive])),
           "memory ψ and state indexes hold different states")
-    q = _array(memory._q, "memory values", 1, "float64")
+    q = _array(memory.store.values, "memory values", 1, "float64")
     _need(q.size >= psi.size + 1 and q[-1] == 0.0, "memory values are too few")
     _finite(q[: psi.size][psi.alive], "memory values")
     _need(type(memory.k) is int and memory.k >= 1, "memory k must be a positive integer")

@@ -32,6 +32,7 @@ from numpy.typing import ArrayLike
 from lazyrl.memory.forest_query import knn_into
 from lazyrl.memory.kr_kernels import cheap_actions
 from lazyrl.memory.learning import BatchUpdateResult, insert_rows
+from lazyrl.memory.persistence import check_rows
 from lazyrl.types import FloatArray
 
 if TYPE_CHECKING:
@@ -213,7 +214,8 @@ def fusable(memory: Any, next_action: str, next_acts: Any, q_next: Any) -> bool:
     """Whether :func:`backup_round` can do this round: a memory with the Gaussian kernel's
     KR and no prior weight, and the next actions ``"cheap"`` or ``"best-of"`` (or given, or
     their values given)."""
-    if not getattr(memory, "_kr_gaussian", False):
+    sm = getattr(memory, "smoothing", None)
+    if not (sm is not None and sm.kr_gaussian):
         return False
     return q_next is not None or next_acts is not None or next_action in ("cheap", "best-of")
 
@@ -235,15 +237,15 @@ def backup_round(mem: InstanceQ, obs: ArrayLike, actions: ArrayLike, outcome: An
     b = za.shape[0]
     z = np.ascontiguousarray(np.concatenate(
         [np.broadcast_to(zs, (b, mem.obs_dim)), za], axis=1))
-    nxt = mem._rows(outcome[0], mem.obs_dim, "the model's next states")
+    nxt = check_rows(outcome[0], mem.obs_dim, "the model's next states")
     r = np.ascontiguousarray(np.asarray(outcome[1], dtype=np.float64).reshape(-1))
     p = np.ascontiguousarray(np.asarray(outcome[2], dtype=np.float64).reshape(-1))
     if not (nxt.shape[0] == r.size == p.size == b and np.isfinite(r).all()
             and np.isfinite(p).all()):
         raise ValueError(f"need {b} finite model outcomes, got next states {nxt.shape}, "
                          f"rewards {r.shape}, termination probabilities {p.shape}")
-    act = mem._act_scaler
-    zn = np.ascontiguousarray(mem._obs_scaler.transform(nxt))
+    act = mem.act_scaler
+    zn = np.ascontiguousarray(mem.obs_scaler.transform(nxt))
     next_u = np.empty((b, mem.act_dim))
     qn = np.empty(b)
     if q_next is not None:
@@ -253,7 +255,7 @@ def backup_round(mem: InstanceQ, obs: ArrayLike, actions: ArrayLike, outcome: An
             raise ValueError("need finite next values")
     elif next_acts is not None:
         rule = NEXT_RULES["given-actions"]
-        next_u[:] = act.transform(mem._rows(next_acts, mem.act_dim, "next actions"))
+        next_u[:] = act.transform(check_rows(next_acts, mem.act_dim, "next actions"))
     else:
         rule = NEXT_RULES[next_action]
     grid_u = np.ascontiguousarray(act.transform(grid) if rule == 1 and grid is not None
@@ -271,10 +273,11 @@ def backup_round(mem: InstanceQ, obs: ArrayLike, actions: ArrayLike, outcome: An
         ids, d2, g = np.empty((b, k), np.int64), np.empty((b, k)), np.empty((b, k))
     y, preds, td = np.empty(b), np.empty(b), np.empty(b)
     uniq, dq_sum = np.empty(ids.size, np.int64), np.empty(ids.size)
+    st, sm = mem.store, mem.smoothing
     m = kr_backup_round(
-        mem._psi.kernel_args(), mem._state.kernel_args(), mem._psi._pts, mem._q, z, zn,
+        st.psi_args(), st.state_args(), st.psi_rows, st.values, z, zn,
         next_u, grid_u, r, p, qn, rule, neighbours is not None, float(gamma),
-        mem.alpha if alpha is None else float(alpha), k, mem._r2, mem._neg_inv_tau2,
+        mem.alpha if alpha is None else float(alpha), k, sm.r2, sm.neg_inv_tau2,
         mem.q0, MODES[mem.batch_update], centre_u, act.low, act.scale, ids, d2, g, y, preds,
         td, uniq, dq_sum)
     nearest2 = np.min(d2, axis=1, initial=np.inf)

@@ -64,6 +64,23 @@ class NeighbourIndex(Forest):
     def _grow(self, need: int) -> None:
         super()._grow(need + 1)  # keep the sentinel row past the last slot
 
+    @property
+    def rows(self) -> FloatArray:
+        """The points by id with the ``inf`` sentinel as row −1 (a view, valid until the
+        index next grows): gathering ``rows[ids]`` with −1 padding gives ``inf`` distances,
+        which is how the compiled kernels and the smoothers read neighbours' points."""
+        return self._pts
+
+    @property
+    def batch_threshold(self) -> int:
+        """A batch larger than this becomes one tree of its own (smaller ones are buffered)."""
+        return self._threshold()
+
+    def push(self, p: FloatArray) -> int:
+        """Insert one validated point ``p (dim,)`` (finite, float64; the store checks) and
+        return its id: :meth:`add` without the checks an agent's step would pay for."""
+        return self._add_one(p)
+
     # -- the memory's queries --------------------------------------------------------------
 
     def candidates(self, q: ArrayLike, k: int, radius: float | None = None

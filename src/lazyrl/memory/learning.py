@@ -6,24 +6,27 @@ smoother's coefficients, the TD gradient ``∂Q̂/∂Q_i``); then (s, a) is stor
 within ``min_distance · τ`` (docs/design.md §3.9–§3.10). Batches use simultaneous
 semantics (docs/design.md §3.11). A capped memory evicts first
 (:mod:`lazyrl.memory.eviction`).
+
+The functions take the memory as its parts (:class:`Learner`: the store, the smoother and
+the :class:`UpdateRule`), which an :class:`~lazyrl.memory.InstanceQ` is composed of; they
+change the store only through its methods.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from lazyrl.memory.eviction import eviction_victim
 from lazyrl.memory.index import IntArray
+from lazyrl.memory.neighbours import Smoother
 from lazyrl.memory.smoothers import predict_linear
+from lazyrl.memory.store import InstanceStore
 from lazyrl.types import FloatArray
-
-if TYPE_CHECKING:
-    from lazyrl.memory.qfunction import InstanceQ
 
 INSERT_MODES = ("novelty", "if_no_neighbour", "never", "always")
 BATCH_UPDATES = ("sum", "mean", "averager")
@@ -38,6 +41,54 @@ def check_batch_update(mode: str, smoother: str) -> str:
         raise ValueError("batch_update='averager' needs smoother='kr' (LWR's weights "
                          "can be negative, so it averages nothing)")
     return mode
+
+
+class UpdateRule:
+    """The learning settings of a memory (paper §2; docs/design.md §3.9–§3.12).
+
+    Parameters
+    ----------
+    settings : MemoryConfig or InstanceQ
+        Only ``alpha``, ``epsilon``, ``min_distance``, ``tau``, ``batch_update`` and
+        ``max_instances`` are read.
+    rng : numpy.random.Generator
+        The memory's stream, which eviction samples from.
+    """
+
+    def __init__(self, settings: Any, rng: np.random.Generator) -> None:
+        self.alpha, self.epsilon = settings.alpha, settings.epsilon
+        self.min_d2 = (settings.min_distance * settings.tau) ** 2
+        self.batch_update, self.max_instances = settings.batch_update, settings.max_instances
+        self.rng = rng
+
+
+class RuleSetting:
+    """A memory's attribute that its :class:`UpdateRule` mirrors: setting it on the memory
+    sets the rule's too. The value stays in the memory's ``__dict__``, where a checkpoint
+    holds it; ``default`` serves memories saved before the attribute existed."""
+
+    def __init__(self, default: Any = None) -> None:
+        self.default = default
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj: Any, owner: type | None = None) -> Any:
+        return self if obj is None else obj.__dict__.get(self.name, self.default)
+
+    def __set__(self, obj: Any, value: Any) -> None:
+        obj.__dict__[self.name] = value
+        rule = obj.__dict__.get("rule")
+        if rule is not None:
+            setattr(rule, self.name, value)
+
+
+class Learner(Protocol):
+    """What the learning functions read of a memory: its parts."""
+
+    store: InstanceStore
+    smoothing: Smoother
+    rule: UpdateRule
 
 
 @dataclass(frozen=True)
@@ -84,24 +135,26 @@ class BatchUpdateResult:
     new_indices: IntArray
 
 
-def td_update(mem: InstanceQ, z: FloatArray, t: float, insert: str) -> UpdateResult:
+def td_update(mem: Learner, z: FloatArray, t: float, insert: str) -> UpdateResult:
     """:meth:`InstanceQ.update` at the scaled ψ ``z (dim,)`` with a validated target and mode."""
-    ent = mem._neighbours(z)
+    st, sm, rule = mem.store, mem.smoothing, mem.rule
+    ent = sm.neighbours(st, z)
     ids, g = ent.ids, ent.g
-    q_old = mem._q[ids]
-    pred = float(g @ (q_old - mem.q0)) + mem.q0
+    values = st.values
+    q_old = values[ids]
+    pred = float(g @ (q_old - sm.q0)) + sm.q0
     td = t - pred
-    dq = (mem.alpha * td) * g
-    mem._q[ids] = q_old + dq
+    dq = (rule.alpha * td) * g
+    values[ids] = q_old + dq
     if ent.all_nonzero:
         ids_c, dq_c = ids, dq
     else:
         nz = g != 0
         ids_c, dq_c = ids[nz], dq[nz]
     if insert == "novelty":
-        wants = abs(td) > mem.epsilon or _far(mem, ent.nearest2)
+        wants = abs(td) > rule.epsilon or _far(rule, ent.nearest2)
     elif insert == "if_no_neighbour":
-        wants = _far(mem, ent.nearest2)
+        wants = _far(rule, ent.nearest2)
     else:
         wants = insert == "always"
     if not wants:
@@ -113,15 +166,15 @@ def td_update(mem: InstanceQ, z: FloatArray, t: float, insert: str) -> UpdateRes
 
 
 def update_batch(
-    mem: InstanceQ, obs: ArrayLike, actions: ArrayLike, targets: ArrayLike, insert: str,
-    alpha: float | None = None,
+    mem: Learner, z: FloatArray, tg: FloatArray, insert: str, alpha: float | None = None,
     neighbours: tuple[IntArray, FloatArray, FloatArray] | None = None,
     max_inserts: int | None = None,
 ) -> BatchUpdateResult:
-    """TD updates of many (s, a) pairs with *simultaneous* semantics.
+    """TD updates of many scaled ψ ``z (b, dim)`` toward targets ``tg (b,)`` (both
+    validated) with *simultaneous* semantics.
 
     All predictions and TD errors use the memory as it was before the batch; the
-    neighbours' changes ``α δ_r g_r`` of all rows are combined (``mem.batch_update``:
+    neighbours' changes ``α δ_r g_r`` of all rows are combined (``rule.batch_update``:
     ``"sum"`` adds them as they are; ``"mean"`` divides an instance's summed change by
     ``max(1, Σ_r |g_ri|)``; ``"averager"`` does the same with the changes
     ``α g_ri (y_r − Q_i)``); then the rows that pass the
@@ -131,16 +184,9 @@ def update_batch(
     rows share a neighbour and nothing is inserted. ``max_inserts`` stores at most that many
     of the rows that pass, the first in batch order.
     """
-    if max_inserts is not None and int(max_inserts) < 0:
-        raise ValueError(f"max_inserts must be None or >= 0, got {max_inserts!r}")
-    zs, za = mem._scale(obs, actions)
-    tg = np.asarray(targets, dtype=np.float64).reshape(-1)
-    if zs.shape[0] != za.shape[0] or tg.size != za.shape[0] or not np.isfinite(tg).all():
-        raise ValueError(f"need matching rows of obs, actions and finite targets, got "
-                         f"{zs.shape[0]}, {za.shape[0]}, {tg.size}")
-    z = np.concatenate([zs, za], axis=1)
+    st, sm, rule = mem.store, mem.smoothing, mem.rule
     if neighbours is None:
-        ids, d2, g = mem._exact(z)
+        ids, d2, g = sm.exact(st, z)
     else:
         ids = np.asarray(neighbours[0], dtype=np.int64)
         d2 = np.asarray(neighbours[1], dtype=np.float64)
@@ -148,30 +194,31 @@ def update_batch(
         if not (ids.shape == d2.shape == g.shape and ids.ndim == 2 and ids.shape[0] == tg.size):
             raise ValueError(f"neighbours must be three (rows, K) arrays for {tg.size} rows, "
                              f"got shapes {ids.shape}, {d2.shape}, {g.shape}")
-    step = mem.alpha if alpha is None else float(alpha)
-    preds = predict_linear(g, mem._q[ids], mem.q0)
+    step = rule.alpha if alpha is None else float(alpha)
+    values = st.values
+    preds = predict_linear(g, values[ids], sm.q0)
     td = tg - preds
-    if mem.batch_update == "averager":  # each instance moves toward the rows' targets
-        dq = (step * g) * (tg[:, None] - mem._q[ids])
+    if rule.batch_update == "averager":  # each instance moves toward the rows' targets
+        dq = (step * g) * (tg[:, None] - values[ids])
     else:
         dq = (step * td)[:, None] * g
     valid = (ids >= 0) & (g != 0)
     uniq, inv = np.unique(ids[valid], return_inverse=True)
     dq_sum = np.bincount(inv, weights=dq[valid], minlength=uniq.size).astype(np.float64)
-    if mem.batch_update == "sum":
-        np.add.at(mem._q, ids[valid], dq[valid])
+    if rule.batch_update == "sum":
+        np.add.at(values, ids[valid], dq[valid])
     else:
         # an instance reached by rows whose weights on it sum past 1 moves by the
         # weight-averaged change instead of the sum (which overshoots every target)
         reach = np.bincount(inv, weights=np.abs(g[valid]), minlength=uniq.size)
         dq_sum = dq_sum / np.maximum(reach, 1.0)
-        mem._q[uniq] += dq_sum
+        values[uniq] += dq_sum
     return insert_rows(mem, z, tg, preds, td, ids, g, np.min(d2, axis=1, initial=np.inf),
                        uniq, dq_sum, insert, max_inserts)
 
 
 def insert_rows(
-    mem: InstanceQ, z: FloatArray, tg: FloatArray, preds: FloatArray, td: FloatArray,
+    mem: Learner, z: FloatArray, tg: FloatArray, preds: FloatArray, td: FloatArray,
     ids: IntArray, g: FloatArray, nearest2: FloatArray, uniq: IntArray, dq_sum: FloatArray,
     insert: str, max_inserts: int | None,
 ) -> BatchUpdateResult:
@@ -179,12 +226,13 @@ def insert_rows(
     the rows of scaled ψ ``z (b, dim)`` that ``insert`` wants (judged on the pre-batch
     ``td`` and ``nearest2``), at most ``max_inserts``, and return the batch's result with the
     new instances appended to the changed ``uniq`` / ``dq_sum``."""
-    wants = wants_insert(mem, insert, td, nearest2)
+    rule = mem.rule
+    wants = wants_insert(rule, insert, td, nearest2)
     rows = np.flatnonzero(wants)
     if insert == "if_no_neighbour" and rows.size > 1:
         keep: list[int] = []
         for r in rows:  # pairwise among this batch's new points only
-            if all(np.sum((z[r] - z[j]) ** 2) > mem._min_d2 for j in keep):
+            if all(np.sum((z[r] - z[j]) ** 2) > rule.min_d2 for j in keep):
                 keep.append(int(r))
         rows = np.asarray(keep, dtype=np.int64)
     if max_inserts is not None:
@@ -193,7 +241,7 @@ def insert_rows(
     new_ids = np.full(tg.size, -1, dtype=np.int64)
     if rows.size:
         # what the memory predicts at the new points after this batch's TD updates
-        after = predict_linear(g[rows], mem._q[ids[rows]], mem.q0)
+        after = predict_linear(g[rows], mem.store.values[ids[rows]], mem.smoothing.q0)
         protect = uniq
         for r in rows:
             new_ids[r], _ = store(mem, z[r], float(tg[r]), protect=protect)
@@ -203,42 +251,31 @@ def insert_rows(
     return BatchUpdateResult(preds, td, uniq, dq_sum, inserted, new_ids)
 
 
-def store(mem: InstanceQ, z: FloatArray, value: float, protect: IntArray) -> tuple[int, int]:
-    """Store scaled ψ ``z (dim,)`` with ``value``; evict first when at the cap.
-
-    The caches take the new instance in when next read (they remember the slot count);
-    an eviction reuses a slot, so it drops them.
-    """
-    if mem.max_instances is not None and mem._psi.n >= mem.max_instances:
-        victim = eviction_victim(mem._psi, mem._q, protect, mem.rng, k=mem.k,
-                                 reach=mem.radius * mem.tau, q0=mem.q0,
-                                 coefficients=mem._coefficients)
-        mem._psi.replace(victim, z)
-        mem._state.replace(victim, z[: mem.obs_dim])
-        mem._q[victim] = value
-        mem._drop_caches()
+def store(mem: Learner, z: FloatArray, value: float, protect: IntArray) -> tuple[int, int]:
+    """Store scaled ψ ``z (dim,)`` with ``value``; evict first when at the cap
+    (:mod:`lazyrl.memory.eviction`). Returns the id and the evicted one (−1 if none)."""
+    st, sm, rule = mem.store, mem.smoothing, mem.rule
+    if rule.max_instances is not None and st.n >= rule.max_instances:
+        victim = eviction_victim(
+            st.psi, st.values, protect, rule.rng, k=sm.k, reach=sm.radius * sm.tau, q0=sm.q0,
+            coefficients=lambda zq, ids, d2: sm.coefficients(st, zq, ids, d2))
+        st.replace(victim, z, value)
         return victim, victim
-    new = mem._psi._add_one(z)
-    mem._state._add_one(z[: mem.obs_dim])
-    if new + 1 >= mem._q.size:
-        grown = np.zeros(2 * mem._q.size)
-        grown[: mem._q.size - 1] = mem._q[:-1]
-        mem._q = grown
-    mem._q[new] = value
-    return new, -1
+    return st.append(z, value), -1
 
 
-def _far(mem: InstanceQ, nearest2: float) -> bool:
-    return nearest2 > mem._min_d2 if mem._min_d2 > 0 else math.isinf(nearest2)
+def _far(rule: UpdateRule, nearest2: float) -> bool:
+    return nearest2 > rule.min_d2 if rule.min_d2 > 0 else math.isinf(nearest2)
+
 
 def wants_insert(
-    mem: InstanceQ, mode: str, td: FloatArray, nearest2: FloatArray
+    rule: UpdateRule, mode: str, td: FloatArray, nearest2: FloatArray
 ) -> NDArray[np.bool_]:
     """Which rows the ``mode`` stores, from their TD errors and nearest squared distances."""
     # min_distance = 0: only a query with no neighbour at all within the radius counts
-    far = nearest2 > mem._min_d2 if mem._min_d2 > 0 else np.isinf(nearest2)
+    far = nearest2 > rule.min_d2 if rule.min_d2 > 0 else np.isinf(nearest2)
     if mode == "novelty":
-        return far | (np.abs(td) > mem.epsilon)
+        return far | (np.abs(td) > rule.epsilon)
     if mode == "if_no_neighbour":
         return far
     if mode == "always":

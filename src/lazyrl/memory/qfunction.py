@@ -1,22 +1,22 @@
-"""InstanceQ: the instance-based Q-function of paper §2.
+"""InstanceQ: the instance-based Q-function of paper §2, composed of a store and kernels.
 
 Stored instances ψ_i = (s_i, a_i) (scaled into the unit box) with values Q_i; queries answered
-by a linear smoother over the neighbours (:mod:`lazyrl.memory.smoothers`); the TD update of the
-neighbours ``Q[idx] += α δ g``; novelty-limited insertion; greedy and cheap actions
-(:mod:`lazyrl.memory.acting`).
+by a linear smoother over the neighbours; the TD update of the neighbours
+``Q[idx] += α δ g``; novelty-limited insertion; greedy and cheap actions. An
+:class:`InstanceQ` is the validation of its public calls over four parts:
 
-Two indexes share the instance ids: one over ψ (exact k-nearest queries at any (s, a)) and one
-over the state part only. A greedy search at s gathers, by one ball query of the state index,
-the instances whose state lies near s (:mod:`lazyrl.memory.candidates`): that set holds the
-exact ψ-neighbours of (s, a) for every action the search evaluates, and of the Q̂(s, a′) the
-agent asks for next. An evaluation the set cannot prove exact is redone by the ψ query, so
-every answer equals the exact k-nearest smoother (tested against brute force).
+* :attr:`InstanceQ.store` (:class:`~lazyrl.memory.store.InstanceStore`): the points, values
+  and both indexes, and the only code that changes them (insert, evict, grow, bulk load);
+* :attr:`InstanceQ.smoothing` (:class:`~lazyrl.memory.neighbours.Smoother`): the queries and
+  smoother coefficients;
+* :attr:`InstanceQ.rule` (:class:`~lazyrl.memory.learning.UpdateRule`): the TD update and
+  novelty insertion of :mod:`lazyrl.memory.learning`;
+* :attr:`InstanceQ.search` (:class:`~lazyrl.memory.acting.GreedySearch`): the greedy search
+  (one compiled call for the default smoother and a scalar action,
+  :mod:`lazyrl.memory.kr_kernels`), the cheap action and the cache of the last states' balls.
 
-A single ψ's neighbours are one compiled query of the ψ index (:mod:`lazyrl.memory.
-neighbours`); the default smoother's greedy search over a scalar action is one compiled call
-(:mod:`lazyrl.memory.kr_kernels`). Cache (dropped on eviction and on
-:meth:`InstanceQ.add_instances`): the candidate sets of the last two states the other
-searches searched, reused only while nothing has been stored since.
+Every answer equals the exact k-nearest smoother (tested against brute force);
+docs/design.md §3.
 """
 
 from __future__ import annotations
@@ -27,17 +27,33 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lazyrl._validation import check_config, describe
+from lazyrl._validation import check_config
 from lazyrl.action_search import candidate_grid
-from lazyrl.memory import acting, learning, persistence
-from lazyrl.memory.candidates import StateCandidates
+from lazyrl.memory.acting import GreedySearch
 from lazyrl.memory.config import MemoryConfig
-from lazyrl.memory.index import IntArray, NeighbourIndex
-from lazyrl.memory.kernels import get_kernel
-from lazyrl.memory.learning import INSERT_MODES, BatchUpdateResult, UpdateResult
-from lazyrl.memory.neighbours import Neighbours, coefficients, exact_smoother, neighbours_of
+from lazyrl.memory.index import IntArray
+from lazyrl.memory.learning import (
+    INSERT_MODES,
+    BatchUpdateResult,
+    RuleSetting,
+    UpdateResult,
+    UpdateRule,
+    td_update,
+    update_batch,
+)
+from lazyrl.memory.neighbours import Smoother
+from lazyrl.memory.persistence import (
+    check_batch,
+    check_rows,
+    checkpoint_layout,
+    config_dict,
+    constructor_args,
+    from_checkpoint_layout,
+)
+from lazyrl.memory.sarsa import fused_sarsa_step
 from lazyrl.memory.scaling import UnitBoxScaler
 from lazyrl.memory.smoothers import predict_linear
+from lazyrl.memory.store import InstanceStore
 from lazyrl.types import FloatArray
 
 __all__ = ["INSERT_MODES", "BatchUpdateResult", "InstanceQ", "UpdateResult"]
@@ -71,7 +87,9 @@ class InstanceQ:
     ``docs/design.md §3.11``).
     """
 
-    batch_update = "sum"  # what a memory pickled before the option existed did
+    # setting these on a memory changes its update rule (they stay in its __dict__)
+    alpha, epsilon = RuleSetting(), RuleSetting()
+    batch_update = RuleSetting("sum")  # what a memory saved before the option existed did
 
     def __init__(
         self, obs_low: ArrayLike, obs_high: ArrayLike, act_low: ArrayLike, act_high: ArrayLike,
@@ -83,7 +101,7 @@ class InstanceQ:
         self._act_scaler = UnitBoxScaler(act_low, act_high)
         self.obs_dim, self.act_dim = self._obs_scaler.dim, self._act_scaler.dim
         self.dim = self.obs_dim + self.act_dim
-        # the settings as attributes, as the memory's modules read them (read-only mirrors)
+        # the settings as attributes (read-only mirrors)
         c = self.config
         self.smoother, self.kernel, self.tau, self.k = c.smoother, c.kernel, c.tau, c.k
         self.radius, self.alpha, self.epsilon = c.radius, c.alpha, c.epsilon
@@ -92,16 +110,11 @@ class InstanceQ:
         self.prior_weight, self.n_extra, self.batch_update = c.prior_weight, c.n_extra, \
             c.batch_update
         self.rng = np.random.default_rng(rng)
-        self._r2 = (self.radius * self.tau) ** 2
-        self._min_d2 = (self.min_distance * self.tau) ** 2
-        self._kfn = get_kernel(self.kernel, squared=True)
-        self._neg_inv_tau2 = -1.0 / self.tau**2
-        self._kr_gaussian = (self.smoother == "kr" and self.kernel == "gaussian"
-                             and self.prior_weight == 0)
-        # KR coefficients of every neighbour (within the radius) are positive: no underflow
-        self._positive_weights = self.smoother == "kr" and (
-            (self.kernel == "gaussian" and self.radius**2 < 700)
-            or (self.kernel == "exponential" and self.radius < 700))
+        sm = Smoother(c)
+        # derived constants, kept as attributes: a checkpoint holds them (persistence.py)
+        self._r2, self._min_d2, self._kfn = sm.r2, (self.min_distance * self.tau) ** 2, sm.kfn
+        self._neg_inv_tau2, self._kr_gaussian = sm.neg_inv_tau2, sm.kr_gaussian
+        self._positive_weights = sm.positive_weights
         grid = candidate_grid(self._act_scaler.low, self._act_scaler.high, self.n_grid, self.rng)
         centre = 0.5 * (self._act_scaler.low + self._act_scaler.high)
         # centre first: where Q is flat (an empty neighbourhood) the search returns the centre
@@ -109,34 +122,31 @@ class InstanceQ:
         self._grid_u = self._act_scaler.transform(self._grid)
         self._psi_low = np.concatenate([self._obs_scaler.low, self._act_scaler.low])
         self._psi_scale = np.concatenate([self._obs_scaler.scale, self._act_scaler.scale])
-        # the ψ index is rarely queried on a SARSA step: cheap inserts, more trees; the state
-        # index is queried on every search: fewer trees
-        self._psi = NeighbourIndex(self.dim, growth=4.0, merge_below=4096)
-        self._state = NeighbourIndex(self.obs_dim, growth=8.0, merge_below=16384)
-        self._q = np.zeros(65)  # values by id; the last entry is the id −1 sentinel (always 0)
-        self._cands: list[tuple[bytes, StateCandidates]] = []  # last two searched states
-        self._reach2: float | None = None  # reach² the last search needed (sizes the next set)
-        self._kc = 4 * self.k  # state candidates per batched search, adapted to the data
-        self._calm = 0  # batched evaluations since the last one that needed the ψ query
-        self.n_local_ = 0  # evaluations answered from a candidate set ...
-        self.n_fallback_ = 0  # ... and those that needed the exact ψ query
+        self._compose(InstanceStore(self.obs_dim, self.act_dim), sm)
+
+    def _compose(self, store: InstanceStore, sm: Smoother) -> None:
+        """Attach the parts (module docstring) around ``store``."""
+        self.store, self.smoothing = store, sm
+        self.rule = UpdateRule(self, self.rng)
+        self.search = GreedySearch(store, sm, self._obs_scaler, self._act_scaler, self._grid,
+                                   self._grid_u, self.config)
 
     # -- state --------------------------------------------------------------------------
 
     @property
     def n_instances(self) -> int:
         """Number of stored instances."""
-        return self._psi.n
+        return self.store.n
 
     @property
     def points_(self) -> FloatArray:
         """``(n, obs_dim + act_dim)`` view of the stored ψ in unit-box coordinates."""
-        return self._psi.points
+        return self.store.psi.points
 
     @property
     def values_(self) -> FloatArray:
         """``(n,)`` view of the stored Q-values."""
-        return self._q[: self._psi.size]
+        return self.store.values[: self.store.size]
 
     @property
     def scaler(self) -> UnitBoxScaler:
@@ -144,18 +154,15 @@ class InstanceQ:
         return UnitBoxScaler(np.concatenate([self._obs_scaler.low, self._act_scaler.low]),
                              np.concatenate([self._obs_scaler.high, self._act_scaler.high]))
 
-    def _drop_caches(self) -> None:
-        self._cands = []
+    obs_scaler = property(lambda self: self._obs_scaler, doc="The state box's scaler.")
+    act_scaler = property(lambda self: self._act_scaler, doc="The action box's scaler.")
+
+    # the searches' counters (GreedySearch): evaluations answered without, and with, the ψ query
+    n_local_ = property(lambda self: self.search.n_local_)
+    n_fallback_ = property(lambda self: self.search.n_fallback_)
 
     def _rows(self, x: ArrayLike, dim: int, name: str) -> FloatArray:
-        a = np.asarray(x, dtype=np.float64)
-        if a.ndim <= 1:
-            a = a.reshape(1, -1)
-        if a.ndim != 2 or a.shape[1] != dim:
-            raise ValueError(f"{name} must be ({dim},) or (n, {dim}), got shape {a.shape}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"{name} must be finite")
-        return a
+        return check_rows(x, dim, name)
 
     def _scale(self, obs: ArrayLike, actions: ArrayLike) -> tuple[FloatArray, FloatArray]:
         s = self._rows(obs, self.obs_dim, "obs")
@@ -164,6 +171,11 @@ class InstanceQ:
             raise ValueError(f"obs and actions need one row each (or one obs for all), got "
                              f"{s.shape[0]} and {a.shape[0]}")
         return self._obs_scaler.transform(s), self._act_scaler.transform(a)
+
+    def _pairs(self, obs: ArrayLike, actions: ArrayLike) -> FloatArray:
+        """Scaled ψ ``(m, dim)`` of validated rows (one observation may pair with many)."""
+        zs, za = self._scale(obs, actions)
+        return np.concatenate([np.broadcast_to(zs, (za.shape[0], self.obs_dim)), za], axis=1)
 
     def _scale_one(self, obs: ArrayLike, action: ArrayLike) -> FloatArray | None:
         """Scaled ψ ``(dim,)`` of one (obs, action), or None when they hold several rows."""
@@ -184,27 +196,6 @@ class InstanceQ:
 
     # -- the smoother -------------------------------------------------------------------
 
-    def _coefficients(self, zq: FloatArray, ids: IntArray, d2: FloatArray) -> FloatArray:
-        """The smoother's coefficients ``g (m, K)`` at ``zq (m, dim)`` over neighbours ``ids``
-        with squared distances ``d2`` (``inf`` for non-neighbours)."""
-        return coefficients(self, zq, ids, d2)
-
-    def _exact(self, z: FloatArray) -> tuple[IntArray, FloatArray, FloatArray]:
-        """ψ-index k-nearest smoother at scaled points ``z (m, dim)``: ids, d2, g ``(m, K)``
-        (:func:`lazyrl.memory.neighbours.exact_smoother`)."""
-        return exact_smoother(self, z)
-
-    def _exact_values(self, z: FloatArray) -> FloatArray:
-        """Q̂ at scaled points ``z (m, dim)`` by the ψ query."""
-        ids, _, g = exact_smoother(self, z)
-        self.n_fallback_ += z.shape[0]
-        return predict_linear(g, self._q[ids], self.q0)
-
-    def _neighbours(self, z: FloatArray) -> Neighbours:
-        """The neighbour set of one scaled ψ ``z (dim,)``
-        (:func:`lazyrl.memory.neighbours.neighbours_of`)."""
-        return neighbours_of(self, z)
-
     def smooth(self, obs: ArrayLike, actions: ArrayLike) -> tuple[IntArray, FloatArray]:
         """Neighbour ids and smoother coefficients at ``(obs, actions)``.
 
@@ -218,15 +209,13 @@ class InstanceQ:
         """
         z = self._scale_one(obs, actions)
         if z is not None:
-            ent = self._neighbours(z)
+            ent = self.smoothing.neighbours(self.store, z)
             c = ent.ids.size
             ids = np.full((1, max(self.k, c)), -1, dtype=np.int64)
             g = np.zeros((1, max(self.k, c)))
             ids[0, :c], g[0, :c] = ent.ids, ent.g
             return ids, g
-        zs, za = self._scale(obs, actions)
-        ids, d2, g = self._exact(np.concatenate(
-            [np.broadcast_to(zs, (za.shape[0], self.obs_dim)), za], axis=1))
+        ids, d2, g = self.smoothing.exact(self.store, self._pairs(obs, actions))
         return ids, np.where(np.isfinite(d2), g, 0.0)
 
     def smooth_dense(
@@ -236,20 +225,15 @@ class InstanceQ:
         scaled distances and coefficients ``(m, K)``, dense over the index's candidates
         (non-neighbours carry ``d2 = inf`` and ``g = 0``; K may exceed ``k``). Pass it to
         :meth:`update_batch` as ``neighbours`` while the memory is unchanged."""
-        zs, za = self._scale(obs, actions)
-        return self._exact(np.concatenate(
-            [np.broadcast_to(zs, (za.shape[0], self.obs_dim)), za], axis=1))
+        return self.smoothing.exact(self.store, self._pairs(obs, actions))
 
     def predict(self, obs: ArrayLike, actions: ArrayLike) -> FloatArray:
         """Q̂(s, a) for a batch ``(m,)``; one observation may pair with many actions."""
         z = self._scale_one(obs, actions)
         if z is not None:
-            ent = self._neighbours(z)
-            return np.array([float(ent.g @ (self._q[ent.ids] - self.q0)) + self.q0])
-        zs, za = self._scale(obs, actions)
-        ids, _, g = self._exact(np.concatenate(
-            [np.broadcast_to(zs, (za.shape[0], self.obs_dim)), za], axis=1))
-        return predict_linear(g, self._q[ids], self.q0)
+            return np.array([self.smoothing.value(self.store, z)])
+        ids, _, g = self.smoothing.exact(self.store, self._pairs(obs, actions))
+        return predict_linear(g, self.store.values[ids], self.q0)
 
     # -- learning -----------------------------------------------------------------------
 
@@ -273,7 +257,7 @@ class InstanceQ:
         z = self._scale_one(obs, action)
         if z is None:
             raise ValueError("update takes one (obs, action); use update_batch for many")
-        return learning.td_update(self, z, t, insert)
+        return td_update(self, z, t, insert)
 
     def update_batch(
         self, obs: ArrayLike, actions: ArrayLike, targets: ArrayLike, *, insert: str = "novelty",
@@ -287,13 +271,15 @@ class InstanceQ:
         ``batch_update``, then the insertions. ``alpha`` overrides α for the batch;
         ``neighbours`` is :meth:`smooth_dense` of the same rows on the unchanged memory;
         ``max_inserts`` stores at most that many rows, the first in batch order."""
-        return learning.update_batch(self, obs, actions, targets, insert, alpha, neighbours,
-                                     max_inserts)
-
-    def _insert(self, z: FloatArray, value: float, protect: IntArray) -> tuple[int, int]:
-        """Store scaled ψ ``z (dim,)`` with ``value`` (:func:`lazyrl.memory.learning.store`);
-        returns the new id and the evicted one (−1 if none)."""
-        return learning.store(self, z, value, protect)
+        if max_inserts is not None and int(max_inserts) < 0:
+            raise ValueError(f"max_inserts must be None or >= 0, got {max_inserts!r}")
+        zs, za = self._scale(obs, actions)
+        tg = np.asarray(targets, dtype=np.float64).reshape(-1)
+        if zs.shape[0] != za.shape[0] or tg.size != za.shape[0] or not np.isfinite(tg).all():
+            raise ValueError(f"need matching rows of obs, actions and finite targets, got "
+                             f"{zs.shape[0]}, {za.shape[0]}, {tg.size}")
+        return update_batch(self, np.concatenate([zs, za], axis=1), tg, insert, alpha,
+                            neighbours, max_inserts)
 
     # -- acting -------------------------------------------------------------------------
 
@@ -306,7 +292,7 @@ class InstanceQ:
         and ``extra_candidates`` (``(n, c, act_dim)`` or ``(c, act_dim)``, e.g. the last
         action) are evaluated at once, then refined by ``grad_steps`` probe steps
         (:func:`lazyrl.action_search.greedy_actions`; the paper assumes Q unimodal in a).
-        See :func:`lazyrl.memory.acting.greedy_action`.
+        See :class:`lazyrl.memory.acting.GreedySearch`.
 
         Returns
         -------
@@ -314,7 +300,16 @@ class InstanceQ:
         value : float or (n,) array
             Q̂ at the returned action (exactly :meth:`predict` there).
         """
-        return acting.greedy_action(self, obs, extra_candidates)
+        s = self._rows(obs, self.obs_dim, "obs")
+        single = np.asarray(obs).ndim <= 1
+        extra = None
+        if extra_candidates is not None:
+            ec = np.asarray(extra_candidates, dtype=np.float64)
+            extra = np.broadcast_to(ec, (s.shape[0], *ec.shape)) if ec.ndim == 2 else ec
+        if s.shape[0] == 1:
+            a, v = self.search.greedy_one(self._obs_scaler.transform(s[0]), extra)
+            return (a, v) if single else (a[None, :], np.array([v]))
+        return self.search.greedy_batch(s, extra)
 
     def value(self, obs: ArrayLike) -> Any:
         """V̂(s) = max_a Q̂(s, a) by :meth:`greedy_action`."""
@@ -322,8 +317,9 @@ class InstanceQ:
 
     def cheap_action(self, obs: ArrayLike) -> FloatArray:
         """The paper's neighbour-weighted action â at states ``obs`` (docs/design.md §3.16);
-        see :func:`lazyrl.memory.acting.cheap_action`."""
-        return acting.cheap_action(self, obs)
+        see :meth:`lazyrl.memory.acting.GreedySearch.cheap`."""
+        out = self.search.cheap(self._rows(obs, self.obs_dim, "obs"))
+        return out[0] if np.asarray(obs).ndim <= 1 else out
 
     def sarsa_step(
         self, obs: ArrayLike, action: ArrayLike, reward: float, next_obs: ArrayLike,
@@ -332,15 +328,17 @@ class InstanceQ:
         """One real SARSA step of paper §2 in one call: ``a′ = clip(explore_fn(greedy(s′)))``,
         ``target = r + γ Q̂(s′, a′)`` (``r`` and ``a′ = None`` when ``terminated``), then
         :meth:`update` at (s, a) with novelty insertion; the same numbers as those public calls
-        (:func:`lazyrl.memory.acting.sarsa_step`). Returns ``(a′, UpdateResult)``."""
-        return acting.sarsa_step(self, obs, action, reward, next_obs, terminated, gamma,
-                                 explore_fn)
+        (:func:`lazyrl.memory.sarsa.fused_sarsa_step`). Returns ``(a′, UpdateResult)``."""
+        return fused_sarsa_step(self, obs, action, reward, next_obs, terminated, gamma,
+                                explore_fn)
 
     # -- persistence --------------------------------------------------------------------
 
     def state_dict(self) -> dict[str, Any]:
         """``{"config": ..., "points": (n, dim) scaled ψ, "values": (n,)}`` (copies)."""
-        return persistence.state_dict(self)
+        points, values = self.store.live()
+        return {"config": config_dict(self._obs_scaler, self._act_scaler, self.config),
+                "points": points, "values": values}
 
     @classmethod
     def from_state_dict(cls, state: dict[str, Any],
@@ -356,15 +354,7 @@ class InstanceQ:
         TypeError, ValueError
             Naming what is missing or wrong.
         """
-        if not isinstance(state, dict) or not {"config", "points", "values"} <= set(state):
-            raise ValueError("state must be a dict with 'config', 'points' and 'values' (from "
-                             f"InstanceQ.state_dict), got {describe(state)}")
-        cfg = dict(state["config"])
-        bounds = ("obs_low", "obs_high", "act_low", "act_high")
-        missing = [k for k in bounds if k not in cfg]
-        if missing:
-            raise ValueError(f"state['config'] lacks {missing}")
-        lows = tuple(cfg.pop(k) for k in bounds)
+        lows, cfg = constructor_args(state)
         mem = cls(*lows, **cfg, rng=rng)
         mem.add_instances(np.asarray(state["points"]), np.asarray(state["values"]), scaled=True)
         return mem
@@ -374,17 +364,26 @@ class InstanceQ:
 
         ``psi (n, obs_dim + act_dim)`` in original units (or unit-box units when ``scaled``).
         A batch that would take a capped memory past ``max_instances`` is refused, before
-        anything is stored (:func:`lazyrl.memory.persistence.add_instances` says why).
+        anything is stored (:func:`lazyrl.memory.persistence.check_batch` says why).
 
         Raises
         ------
         ValueError
             On bad points or values, or a batch past the cap.
         """
-        return persistence.add_instances(self, psi, values, scaled)
+        p = self._rows(psi, self.dim, "psi")
+        v = check_batch(p, values, self.n_instances, self.max_instances)
+        ids = self.store.add_batch(p if scaled else self.scaler.transform(p), v)
+        self.search.reset()
+        return ids
 
     def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()
-        state["_cands"] = []
-        state.pop("_cache", None)  # held by memories saved before the compiled index
-        return state
+        """The checkpoint layout (:func:`lazyrl.memory.persistence.checkpoint_layout`)."""
+        return checkpoint_layout(self.__dict__, self.store, self.search.cache_state())
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Rebuild from :meth:`__getstate__`'s layout, or an earlier version's."""
+        attrs, store, search = from_checkpoint_layout(state)
+        self.__dict__.update(attrs)
+        self._compose(store, Smoother(self.config))
+        self.search.restore(search)

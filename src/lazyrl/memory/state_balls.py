@@ -1,4 +1,5 @@
-"""State candidate sets ("cylinders") and exact kernel regression over them (pure numpy).
+"""State balls: the instances whose state lies near one state, and exact kernel regression
+over them (pure numpy; formerly ``candidates.py``).
 
 A ψ-distance is at least its state part, ``‖ψ − ψ_i‖² = ‖s − s_i‖² + ‖a − a_i‖²``. So the
 instances whose *state* lies within ``R`` of s, gathered by one ball query of the state index,
@@ -36,8 +37,9 @@ PAD = 64
 _COLS = np.arange(4096)
 
 
-class StateCandidates:
-    """The instances whose state lies within ``sqrt(r2)`` of one scaled state ``zs``.
+class StateBall:
+    """The ball of one scaled state ``zs``: the instances whose state lies within
+    ``sqrt(r2)`` of it.
 
     Attributes
     ----------
@@ -89,13 +91,13 @@ def _grow_inf(n: int) -> None:
 
 
 def gather(state_index: NeighbourIndex, psi_points: FloatArray, zs: FloatArray, r2: float,
-           obs_dim: int) -> StateCandidates:
-    """One ball query of the state index: the candidate set of ``zs`` complete within ``r2``
+           obs_dim: int) -> StateBall:
+    """One ball query of the state index: the ball of ``zs``, complete within ``r2``
     (it may also hold a few instances up to ``r2 · (1 + 2e-9)``)."""
     ids = np.sort(state_index.ball_superset(zs, math.sqrt(r2)))
     rows = psi_points[ids]  # one gather for the state and action parts (the same values as
     # the state index holds, so the same squared distances bit for bit)
-    return StateCandidates(zs, r2, ids, sq_distances(rows[:, :obs_dim], zs), rows[:, obs_dim:],
+    return StateBall(zs, r2, ids, sq_distances(rows[:, :obs_dim], zs), rows[:, obs_dim:],
                            state_index.size)
 
 
@@ -110,7 +112,7 @@ def nearest_states(ds2: FloatArray, ids: IntArray, m: int) -> IntArray:
     return pos[np.lexsort((ids[pos], ds2[pos]))]
 
 
-def windows(cand: StateCandidates, u: FloatArray) -> tuple[IntArray, IntArray]:
+def windows(cand: StateBall, u: FloatArray) -> tuple[IntArray, IntArray]:
     """``[lo, hi)`` positions of the instances with ``|a_i − u_j| ≤ R`` (scalar actions)."""
     h = cand.half
     edges = cand.a_pad[: cand.ids.size].searchsorted(np.concatenate((u - h, u + h)))
@@ -118,7 +120,7 @@ def windows(cand: StateCandidates, u: FloatArray) -> tuple[IntArray, IntArray]:
 
 
 def kr_rows(
-    cand: StateCandidates, u: FloatArray, *, k: int, r2: float, tau: float,
+    cand: StateBall, u: FloatArray, *, k: int, r2: float, tau: float,
     kernel: Kernel | None, prior_weight: float, q0: float,
 ) -> tuple[FloatArray, NDArray[np.bool_] | None, FloatArray]:
     """Kernel-regression predictions ``Q̂(zs, u_j)`` at scaled scalar actions ``u (P,)``.
@@ -174,7 +176,7 @@ def kr_rows(
     return num, bad, reach
 
 
-def load_values(cand: StateCandidates, values: FloatArray, q0: float) -> None:
+def load_values(cand: StateBall, values: FloatArray, q0: float) -> None:
     """Put ``values[ids] − q0`` of the set's instances into ``cand.q_pad`` (once per search:
     the values change with every update, the set's ids do not)."""
     np.subtract(values[cand.ids], q0, out=cand.q_pad[: cand.ids.size])
