@@ -46,7 +46,7 @@ from lazyrl.types import FloatArray
 IntArray = NDArray[np.int64]
 _STACK = 128  # deeper than any tree the forest builds (median splits halve the points)
 
-__all__ = ["ball_into", "knn_batch", "knn_into"]
+__all__ = ["ball_into", "knn_batch", "knn_into", "sort_by_id"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -246,3 +246,16 @@ def ball_into(fa: tuple, q: FloatArray, r2: float, out_ids: IntArray,
                     d2 = _sq_dist_upto(pts, p, q, r2, fa[8])
                     c = _ball_put(out_ids, out_d2, c, r2, d2, ids[p])
     return c
+
+
+@numba.njit(cache=True, nogil=True)
+def sort_by_id(ids: IntArray, d2: FloatArray, count: int) -> None:
+    """Sort the first ``count`` neighbours by id (the order the memory sums over them in),
+    their squared distances alongside; insertion sort, as ``count`` is at most k."""
+    for a in range(1, count):
+        i, di = ids[a], d2[a]
+        b = a
+        while b > 0 and ids[b - 1] > i:
+            ids[b], d2[b] = ids[b - 1], d2[b - 1]
+            b -= 1
+        ids[b], d2[b] = i, di

@@ -21,25 +21,17 @@ import math
 import numba
 import numpy as np
 
-from lazyrl.memory.forest_query import knn_into
+from lazyrl.memory.forest_query import knn_into, sort_by_id
+from lazyrl.memory.lwr_kernels import lwr_predict
 from lazyrl.types import FloatArray
 
-__all__ = ["cheap_actions", "greedy_scalar", "kr_predict", "kr_td_update"]
+__all__ = ["KR", "cheap_actions", "greedy_scalar", "kr_predict", "kr_td_update"]
+
+KR = (-1, 0.0, 0.0)
+"""``greedy_scalar``'s ``lwr`` argument for kernel regression (the Gaussian kernel)."""
 
 # Every kernel: cache=True (compiled once per machine), nogil; fastmath stays off, so the
 # results are the oracles' to the last bits that summation order allows.
-
-
-@numba.njit(cache=True, nogil=True)
-def _by_id(ids: np.ndarray, d2: np.ndarray, count: int) -> None:
-    """Sort the first ``count`` entries by id (the order the memory sums its weights in)."""
-    for a in range(1, count):
-        i, di = ids[a], d2[a]
-        b = a
-        while b > 0 and ids[b - 1] > i:
-            ids[b], d2[b] = ids[b - 1], d2[b - 1]
-            b -= 1
-        ids[b], d2[b] = i, di
 
 
 @numba.njit(cache=True, nogil=True)
@@ -62,7 +54,7 @@ def kr_predict(fa: tuple, values: FloatArray, z: FloatArray, k: int, r2: float,
     count = knn_into(fa, z, k, r2, ids, d2)
     if count == 0:
         return q0, 0
-    _by_id(ids, d2, count)
+    sort_by_id(ids, d2, count)
     _kr_coefficients(d2, count, neg_inv_tau2, g)
     acc = 0.0
     for a in range(count):
@@ -71,24 +63,30 @@ def kr_predict(fa: tuple, values: FloatArray, z: FloatArray, k: int, r2: float,
 
 
 @numba.njit(cache=True, nogil=True)
-def _q_at(fa: tuple, values: FloatArray, z: FloatArray, u: float, k: int, r2: float,
-          neg_inv_tau2: float, q0: float, ids: np.ndarray, d2: np.ndarray,
-          g: np.ndarray) -> float:
+def _q_at(fa: tuple, points: FloatArray, values: FloatArray, z: FloatArray, u: float, k: int,
+          r2: float, neg_inv_tau2: float, q0: float, ids: np.ndarray, d2: np.ndarray,
+          g: np.ndarray, lwr: tuple) -> float:
+    """Q̂ at ``z`` with its action set to ``u``: KR with the Gaussian kernel, or LWR when
+    ``lwr = (kernel code, τ, ridge)`` has a code ≥ 0 (:mod:`lazyrl.memory.lwr_kernels`)."""
     z[z.size - 1] = u
-    return kr_predict(fa, values, z, k, r2, neg_inv_tau2, q0, ids, d2, g)[0]
+    if lwr[0] < 0:
+        return kr_predict(fa, values, z, k, r2, neg_inv_tau2, q0, ids, d2, g)[0]
+    return lwr_predict(fa, points, values, z, k, r2, lwr[0], lwr[1], lwr[2], q0, ids, d2,
+                       g)[0]
 
 
 @numba.njit(cache=True, nogil=True)
 def greedy_scalar(fa: tuple, fa_state: tuple, points: FloatArray, values: FloatArray,
                   zs: FloatArray, grid_u: FloatArray, extra_u: FloatArray, n_extra: int,
                   steps: int, k: int, r2: float, neg_inv_tau2: float,
-                  q0: float) -> tuple[float, float]:
+                  q0: float, lwr: tuple = KR) -> tuple[float, float]:
     """``argmax_u Q̂(zs, u)`` over a scalar action in unit-box units: the best of the grid,
     the actions of the ``n_extra`` nearest states within ``r2`` (clipped onto [0, 1]) and
     ``extra_u`` (NaN entries skipped), first maximum winning, then ``steps`` probe steps
     ``u ± h`` from ``h = 0.5/(len(grid_u) − 1)``, kept when better, else h halved
     (docs/design.md §3.14). ``fa``, ``fa_state``: the ψ and state indexes' kernel
-    arguments; ``points``: the ψ points by id. Returns (u, Q̂)."""
+    arguments; ``points``: the ψ points by id; ``lwr``: :data:`KR` for kernel regression
+    with the Gaussian kernel, or ``(kernel code, τ, ridge)`` for LWR. Returns (u, Q̂)."""
     obs_dim = zs.size
     z = np.empty(obs_dim + 1)
     z[:obs_dim] = zs
@@ -96,7 +94,7 @@ def greedy_scalar(fa: tuple, fa_state: tuple, points: FloatArray, values: FloatA
     ids, d2, g = np.empty(m, np.int64), np.empty(m), np.empty(m)
     best_u, best_v = 0.0, -np.inf
     for u in grid_u:
-        v = _q_at(fa, values, z, u, k, r2, neg_inv_tau2, q0, ids, d2, g)
+        v = _q_at(fa, points, values, z, u, k, r2, neg_inv_tau2, q0, ids, d2, g, lwr)
         if v > best_v:
             best_u, best_v = u, v
     near = knn_into(fa_state, zs, n_extra, r2, ids, d2) if n_extra > 0 else 0
@@ -107,14 +105,14 @@ def greedy_scalar(fa: tuple, fa_state: tuple, points: FloatArray, values: FloatA
         acts[near + a] = extra_u[a]
     for u in acts:
         if u == u:  # NaN padding is skipped
-            v = _q_at(fa, values, z, u, k, r2, neg_inv_tau2, q0, ids, d2, g)
+            v = _q_at(fa, points, values, z, u, k, r2, neg_inv_tau2, q0, ids, d2, g, lwr)
             if v > best_v:
                 best_u, best_v = u, v
     h = 0.5 / max(grid_u.size - 1, 1)
     for _ in range(steps):
         up, um = min(max(best_u + h, 0.0), 1.0), min(max(best_u - h, 0.0), 1.0)
-        vp = _q_at(fa, values, z, up, k, r2, neg_inv_tau2, q0, ids, d2, g)
-        vm = _q_at(fa, values, z, um, k, r2, neg_inv_tau2, q0, ids, d2, g)
+        vp = _q_at(fa, points, values, z, up, k, r2, neg_inv_tau2, q0, ids, d2, g, lwr)
+        vm = _q_at(fa, points, values, z, um, k, r2, neg_inv_tau2, q0, ids, d2, g, lwr)
         ub, vb = (up, vp) if vp >= vm else (um, vm)
         if vb > best_v:
             best_u, best_v = ub, vb

@@ -14,7 +14,7 @@ evaluated by one shared instruction list and multiplied by one block coefficient
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -91,29 +91,39 @@ class DPN(NodeFits):
 
     def _propagate(self, o: FloatArray, a: FloatArray, rng: np.random.Generator | None,
                    want_features: bool = False, weights: list[FloatArray] | None = None,
-                   ) -> tuple[list[Any], dict[str, FloatArray]]:
-        """Evaluate the DAG level by level: means (``rng=None``) or ancestral samples."""
+                   ) -> tuple[FloatArray, dict[str, FloatArray]]:
+        """Evaluate the DAG level by level: means (``rng=None``) or ancestral samples.
+
+        Returns the value store ``(slots, n)`` of :mod:`lazyrl.model.interpreter` (row
+        ``var_slot[name]`` holds each variable) and, with ``want_features``, each node's
+        feature matrix. Each level is one compiled run of its features, one gather of its
+        stacked rows and one matrix product (docs/design.md §4.6).
+        """
+        g = self._g
         n = o.shape[0]
-        values = self._g.inputs(o, a)
+        vals = g.compiled.new_store(n)
         feats: dict[str, FloatArray] = {}
-        for k, nodes in enumerate(self._g.levels):
-            self._g.program.run(values, self._g.level_order[k])
-            phi = self._g.fill(values, nodes, n)
-            out = (self._g.weights if weights is None else weights)[k] @ phi
+        for k, nodes in enumerate(g.levels):
+            if k == 0:
+                g.compiled.run(g.level_codes[0], vals, o, a)
+            else:
+                g.compiled.resume(g.level_codes[k], vals)
+            phi = vals[g.level_gather[k]]
+            out = (g.weights if weights is None else weights)[k] @ phi
             for j, name in enumerate(nodes):
                 if want_features:
-                    feats[name] = phi[self._g.rows[name]].T
+                    feats[name] = phi[g.rows[name]].T
                 kind_bern = name in self._logit
                 if rng is None:
-                    values[self._g.var_slot[name]] = expit(out[j]) if kind_bern else out[j]
+                    vals[g.var_slot[name]] = expit(out[j]) if kind_bern else out[j]
                 elif kind_bern:
-                    values[self._g.var_slot[name]] = (rng.random(n) < expit(out[j])).astype(float)
+                    vals[g.var_slot[name]] = (rng.random(n) < expit(out[j])).astype(float)
                 else:
                     sd = np.sqrt(self.noise_var_[name])
-                    values[self._g.var_slot[name]] = out[j] + sd * rng.standard_normal(n)
-        return values, feats
+                    vals[g.var_slot[name]] = out[j] + sd * rng.standard_normal(n)
+        return vals, feats
 
-    def _collect(self, values: list[Any]) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def _collect(self, values: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         st = self.structure
         nxt = np.stack([values[self._g.var_slot[m]] for m in st.next_state_nodes], axis=1)
         return nxt, values[self._g.var_slot[REWARD]], values[self._g.var_slot[TERMINATED]]
@@ -278,15 +288,15 @@ class DPN(NodeFits):
         o, a, _ = as_batch(obs, action, self._n_obs, self._n_act)
         n = o.shape[0]
         if parents_values is None:
-            values, _ = self._propagate(o, a, None)
-        else:
-            values = self._g.inputs(o, a)
-            for p in self.structure.node_parents(node):
-                if p not in parents_values:
-                    raise ValueError(f"parents_values lacks {p!r}, a parent of {node!r}")
-                values[self._g.var_slot[p]] = np.broadcast_to(
-                    np.asarray(parents_values[p], dtype=np.float64), (n,))
-            self._g.program.run(values, self._g.program.dependencies(self._g.slots[node]))
+            store, _ = self._propagate(o, a, None)
+            return store[self._g.gather([node])].T
+        values = self._g.inputs(o, a)
+        for p in self.structure.node_parents(node):
+            if p not in parents_values:
+                raise ValueError(f"parents_values lacks {p!r}, a parent of {node!r}")
+            values[self._g.var_slot[p]] = np.broadcast_to(
+                np.asarray(parents_values[p], dtype=np.float64), (n,))
+        self._g.program.run(values, self._g.program.dependencies(self._g.slots[node]))
         return self._g.fill(values, [node], n).T
 
     def feature_labels(self, node: str) -> tuple[str, ...]:

@@ -14,9 +14,10 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from lazyrl.model.features import FeatureProgram
+from lazyrl.model.interpreter import Code, CompiledProgram
 from lazyrl.model.structure import Structure
 from lazyrl.types import FloatArray
 
@@ -163,6 +164,39 @@ class CompiledGraph:
         """Every feature slot, for evaluation with all outcomes observed."""
         self.weights = [np.zeros((len(nodes), w)) for nodes, w in
                         zip(self.levels, widths, strict=True)]
+        self._compile()
+
+    _TRANSIENT = ("compiled", "level_codes", "all_code", "level_gather")
+    """Attributes derived from the others, never saved: :meth:`__setstate__` rebuilds them,
+    so no index array read from a file reaches the compiled interpreter."""
+
+    def _compile(self) -> None:
+        """The program for :mod:`lazyrl.model.interpreter`: one code per level (the first
+        writes the constants) and one for every feature, and each level's stacked rows."""
+        self.compiled = CompiledProgram(self.program)
+        self.level_codes: list[Code] = [self.compiled.code(order, constants=k == 0)
+                                        for k, order in enumerate(self.level_order)]
+        self.all_code = self.compiled.code(self.all_order, constants=True)
+        self.level_gather = [self.gather(nodes) for nodes in self.levels]
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k not in self._TRANSIENT}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._compile()
+
+    def gather(self, nodes: list[str]) -> NDArray[np.intp]:
+        """The store rows of :meth:`fill`'s matrix for ``nodes`` (the bias row is the
+        store's constant 1), checked to lie inside the store."""
+        rows = []
+        for m in nodes:
+            rows.append(self.compiled.one)
+            rows.extend(self.slots[m])
+        out = np.array(rows, dtype=np.intp)
+        if out.size and not (out.min() >= 0 and out.max() < self.compiled.n_slots):
+            raise ValueError(f"the feature slots of {nodes} lie outside the program")
+        return out
 
     def set_coef(self, node: str, theta: FloatArray) -> None:
         """Write node ``node``'s coefficients into its level's block matrix."""
