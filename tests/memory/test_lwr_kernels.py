@@ -35,7 +35,7 @@ def test_the_kernels_weigh_as_the_numpy_kernels(kernel: str) -> None:
 def test_coefficients_equal_the_numpy_smoother(kernel: str, dim: int, ridge: float) -> None:
     rng = np.random.default_rng(dim)
     worst = 0.0
-    for trial in range(40):
+    for _ in range(40):
         n = int(rng.integers(1, 25))  # fewer than dim + 1 rows fall back to KR
         z = rng.random(dim)
         tau = 0.3

@@ -131,8 +131,11 @@ def _row(n: int, quick: bool, rng: np.random.Generator) -> dict[str, Any]:
     t_bbatch = timeit(lambda: _brute_predict(pts, vals, q[:n_brute], k, r2, tau),
                       repeat=reps).best / n_brute
     # correctness beside speed: the memory's prediction equals the brute-force one
-    check = np.max(np.abs(mem.predict(q[:50, :DIM_S], q[:50, DIM_S:])
-                          - _brute_predict(pts, vals, q[:50], k, r2, tau)))
+    # (in batches of n_brute: 50 queries at once over 1M points held 760 MB of distances)
+    check = max(float(np.max(np.abs(mem.predict(q[j:j + n_brute, :DIM_S],
+                                                q[j:j + n_brute, DIM_S:])
+                                    - _brute_predict(pts, vals, q[j:j + n_brute], k, r2, tau))))
+                for j in range(0, 50, n_brute))
     threshold = mem.store.psi.batch_threshold
     steps = 300 if quick else max(2000, 2 * threshold)
     t_step, c_step, ins_rate = _sarsa_steps(mem, steps, rng)

@@ -50,7 +50,9 @@ def check_index(index: Any, dim: int, what: str) -> None:
     _need(not alive[size:].any(), f"{what} has live slots past its size")
     _need(index._n_alive == int(alive.sum()), f"{what} live count disagrees with its mask")
     _finite(pts[:size][alive[:size]], f"{what} live points")
-    _need(bool(np.isinf(pts[size:]).all()), f"{what} has points in unused slots")
+    # the slots past the size are never read but for the last, the inf sentinel that −1
+    # padding gathers (they are left unwritten, so a large memory's spare room costs nothing)
+    _need(bool(np.isinf(pts[-1]).all()), f"{what} has no inf sentinel row")
 
 
 def check_memory(memory: Any, obs_dim: int, act_dim: int) -> None:

@@ -130,8 +130,12 @@ class Forest:
         if need <= cap:
             return
         new_cap = max(need, 2 * cap)
-        pts = np.full((new_cap, self.dim), np.inf)
+        # np.empty, not np.full: the fresh pages of a large array cost no memory until
+        # written, and only the sentinel row −1 is ever read past the live slots (filling a
+        # 1M-point memory's doubled arrays with inf wrote 112 MB on its next insertion)
+        pts = np.empty((new_cap, self.dim))
         pts[: self._size] = self._pts[: self._size]
+        pts[-1] = np.inf
         alive = np.zeros(new_cap, dtype=bool)
         alive[: self._size] = self._alive[: self._size]
         self._pts, self._alive = pts, alive
