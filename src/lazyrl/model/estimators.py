@@ -40,8 +40,8 @@ Bernoulli nodes — online Laplace logistic regression
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from typing import cast
+from collections.abc import Callable, Sequence
+from typing import Any, cast
 
 import numba
 import numpy as np
@@ -238,6 +238,7 @@ class GaussianBank:
         return delta
 
 
+@numba.njit(cache=True, nogil=True)
 def _sigmoid(z: float) -> float:
     if z >= 0:
         return 1.0 / (1.0 + math.exp(-z))
@@ -245,6 +246,7 @@ def _sigmoid(z: float) -> float:
     return e / (1.0 + e)
 
 
+@numba.njit(cache=True, nogil=True)
 def laplace_logit_mode(z0: float, s: float, y: float, tol: float = 1e-12) -> float:
     """Solve ``z = z0 − s·(σ(z) − y)`` for the logit at the posterior mode.
 
@@ -252,6 +254,8 @@ def laplace_logit_mode(z0: float, s: float, y: float, tol: float = 1e-12) -> flo
     ``m − H⁻¹φ·(σ(z*) − y)`` where ``z* = φᵀ(mode)`` solves this equation, ``z0 = φᵀm``
     and ``s = φᵀH⁻¹φ``. The left side minus the right is increasing in ``z``, so the root
     is unique; Newton steps are kept inside a shrinking bracket (bisection fallback).
+    Compiled (libm's ``exp``, as Python's); ``laplace_logit_mode.py_func`` is the same
+    code run by Python, the tests' oracle.
     """
     lo, hi = z0 - s * (1.0 - y), z0 + s * y  # z − z0 = s·(y − σ) with σ ∈ (0, 1)
     z = z0
@@ -301,19 +305,56 @@ class LogisticNode:
         self.precision_ = self.l2 * np.eye(self.size)
 
     def update(self, phi: FloatArray, y: NDArray[np.floating]) -> FloatArray:
-        """Absorb rows ``phi`` ``(n, size)`` with labels ``y`` ``(n,)`` in order; return Δθ."""
+        """Absorb rows ``phi`` ``(n, size)`` with labels ``y`` ``(n,)`` in order; return Δθ.
+
+        Per row: ``H⁻¹φ`` by LAPACK (numpy's own solver, called without its wrapper), the
+        two dot products by numpy, the mode and the new ``m``, ``H`` in one compiled call
+        (:func:`_laplace_absorb`, elementwise the same arithmetic as numpy's).
+        """
         old = self.coef_.copy()
         m, h = self.coef_, self.precision_
         for row, label in zip(phi, np.asarray(y, dtype=np.float64), strict=True):
-            hinv_phi = np.linalg.solve(h, row)
-            z0 = float(row @ m)
-            s = float(row @ hinv_phi)
-            z = laplace_logit_mode(z0, s, float(label))
-            sig = _sigmoid(z)
-            m = m - hinv_phi * (sig - label)
-            h = h + (sig * (1.0 - sig)) * np.outer(row, row)
+            hinv_phi = _solve(h, row)
+            m, h = _laplace_absorb(m, h, row, hinv_phi, float(row @ m),
+                                   float(row @ hinv_phi), float(label))
         self.coef_, self.precision_ = m, h
         return self.coef_ - old
+
+
+def _solve(h: FloatArray, b: FloatArray) -> FloatArray:
+    """``numpy.linalg.solve(h, b)`` for a float64 matrix and vector: its LAPACK gufunc
+    directly (same bits, a fifth of the cost); through numpy's wrapper, which raises
+    ``LinAlgError``, if the answer is not finite."""
+    out = _solve1(h, b, signature="dd->d") if _solve1 is not None else None
+    if out is None or not np.all(np.isfinite(out)):
+        out = np.linalg.solve(h, b)
+    return cast(FloatArray, out)
+
+
+_solve1: Callable[..., Any] | None
+try:  # numpy's private module, stable since numpy 1.8; numpy.linalg.solve calls it
+    from numpy.linalg import _umath_linalg
+
+    _solve1 = _umath_linalg.solve1
+except (ImportError, AttributeError):  # pragma: no cover - a numpy without it
+    _solve1 = None
+
+
+@numba.njit(cache=True, nogil=True)
+def _laplace_absorb(m: FloatArray, h: FloatArray, row: FloatArray, hinv_phi: FloatArray,
+                    z0: float, s: float, label: float) -> tuple[FloatArray, FloatArray]:
+    """One Laplace step given ``H⁻¹φ``, ``z0 = φᵀm`` and ``s = φᵀH⁻¹φ``: the new mean
+    ``m − H⁻¹φ·(σ(z*) − y)`` and precision ``H + σ'(z*)·φφᵀ``, as new arrays."""
+    z = laplace_logit_mode(z0, s, label)
+    sig = _sigmoid(z)
+    c, w = sig - label, sig * (1.0 - sig)
+    p = m.shape[0]
+    m_new, h_new = np.empty(p), np.empty((p, p))
+    for i in range(p):
+        m_new[i] = m[i] - hinv_phi[i] * c
+        for j in range(p):
+            h_new[i, j] = h[i, j] + w * (row[i] * row[j])
+    return m_new, h_new
 
 
 # -- log-densities (pure, batched) ---------------------------------------------------

@@ -33,6 +33,7 @@ from numpy.typing import ArrayLike
 from lazyrl._validation import check_bool, check_positive
 from lazyrl.model.estimators import GaussianBank, LogisticNode
 from lazyrl.model.graph import CompiledGraph, as_transitions
+from lazyrl.model.one_step import OneStep
 from lazyrl.model.structure import REWARD, TERMINATED, Structure
 from lazyrl.types import FloatArray
 
@@ -81,6 +82,16 @@ class NodeFits:
         self.n_updates_ = 0
         self._y_min = np.full(len(self._gauss), np.inf)
         self._y_max = np.full(len(self._gauss), -np.inf)
+        self._one: OneStep | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        """The state without the one-transition buffers (:mod:`lazyrl.model.one_step`),
+        which are rebuilt, checked, from the rest on first use."""
+        return {k: v for k, v in self.__dict__.items() if k != "_one"}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._one = None
 
     # -- learning ------------------------------------------------------------------------
 
@@ -113,6 +124,11 @@ class NodeFits:
         ValueError
             On a shape mismatch or a non-finite value (it would poison the statistics).
         """
+        if self._one is None:
+            self._one = OneStep(self)
+        fast = self._one.fit(self, obs, action, reward, next_obs, terminated)
+        if fast is not None:
+            return fast
         o, a, r, nxt, t = as_transitions(obs, action, reward, next_obs, terminated,
                                          self._n_obs, self._n_act)
         n = o.shape[0]
