@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lazyrl.memory import InstanceQ
 from lazyrl.memory.lwr_kernels import KERNEL_CODES, kernel_weight, lwr_coefficients_into
 from lazyrl.memory.smoothers import kernel_weights, lwr_coefficients
 
@@ -56,3 +57,39 @@ def test_a_singular_system_falls_back_to_kernel_regression() -> None:
     g, ref = _both(z, pts, "gaussian", 0.1, 0.0)
     np.testing.assert_allclose(g, ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose(g, np.full(4, 0.25), rtol=0, atol=1e-15)
+
+
+def _lwr_memory(seed: int, n: int, kernel: str) -> InstanceQ:
+    rng = np.random.default_rng(seed)
+    mem = InstanceQ([-1.0, -1.0], [1.0, 1.0], [-2.0], [2.0], smoother="lwr", kernel=kernel,
+                    rng=seed)
+    centre = rng.uniform(-1.0, 1.0, (1, 2))
+    obs = np.clip(np.vstack([centre + 0.1 * rng.standard_normal((n // 2, 2)),
+                             rng.uniform(-1.0, 1.0, (n - n // 2, 2))]), -1.0, 1.0)
+    act = rng.uniform(-2.0, 2.0, (n, 1))
+    q = np.sin(3 * obs[:, 0]) - obs[:, 1] ** 2 + 0.3 * act[:, 0] - 0.2 * act[:, 0] ** 2
+    mem.add_instances(np.hstack([obs, act]), q)
+    return mem
+
+
+def _numpy_path(mem: InstanceQ) -> InstanceQ:
+    """The same memory answering by the numpy smoother and search (the oracle)."""
+    mem.smoothing.lwr = None
+    mem.smoothing.compiled_search = None
+    return mem
+
+
+@pytest.mark.parametrize("kernel", ["gaussian", "exponential"])
+def test_lwr_search_and_updates_equal_the_numpy_path(kernel: str) -> None:
+    for seed in range(2):
+        fast = _lwr_memory(seed, 1500, kernel)
+        slow = _numpy_path(_lwr_memory(seed, 1500, kernel))
+        rng = np.random.default_rng(seed + 10)
+        for _ in range(20):
+            s = rng.uniform(-1.0, 1.0, 2)
+            (a_f, v_f), (a_s, v_s) = fast.greedy_action(s), slow.greedy_action(s)
+            assert abs(v_f - v_s) <= 1e-12 and abs(a_f[0] - a_s[0]) <= 1e-12
+            target = float(rng.normal())
+            r_f, r_s = fast.update(s, a_f, target), slow.update(s, a_s, target)
+            assert r_f.inserted == r_s.inserted
+        np.testing.assert_allclose(fast.values_, slow.values_, rtol=0, atol=1e-12)

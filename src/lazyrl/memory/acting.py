@@ -217,7 +217,7 @@ class GreedySearch:
     def greedy_one(self, zs: FloatArray,
                    extra: FloatArray | None = None) -> tuple[FloatArray, float]:
         """Greedy action (original units) and its value at one scaled state ``zs``."""
-        if self.sm.kr_gaussian and self.act_dim == 1:
+        if self.sm.compiled_search is not None and self.act_dim == 1:
             return self._greedy_compiled(zs, extra)
         cand = self.ball_at(zs, zs.tobytes())
         lo, span = self.act_scaler.low, self.act_scaler.high - self.act_scaler.low
@@ -262,16 +262,18 @@ class GreedySearch:
 
     def _greedy_compiled(self, zs: FloatArray,
                          extra: FloatArray | None) -> tuple[FloatArray, float]:
-        """:meth:`greedy_one` for the default smoother (KR, Gaussian kernel, no prior weight)
-        and a scalar action: one compiled call (:func:`lazyrl.memory.kr_kernels.greedy_scalar`)
+        """:meth:`greedy_one` for KR with the Gaussian kernel or LWR (no prior weight) and a
+        scalar action: one compiled call (:func:`lazyrl.memory.kr_kernels.greedy_scalar`)
         over the ψ and state indexes, with the same candidates and refinement."""
         lo, hi = self.act_scaler.low, self.act_scaler.high
         eu = _NO_EXTRA if extra is None else self.act_scaler.transform(
             np.clip(extra[0], lo, hi))[:, 0]
         st, sm = self.store, self.sm
+        assert sm.compiled_search is not None  # greedy_one sends only such searches here
         u, v = greedy_scalar(st.psi_args(), st.state_args(), st.psi_rows, st.values,
                              np.ascontiguousarray(zs), self.grid_u[:, 0], np.ascontiguousarray(eu),
-                             self.n_extra, self.grad_steps, sm.k, sm.r2, sm.neg_inv_tau2, sm.q0)
+                             self.n_extra, self.grad_steps, sm.k, sm.r2, sm.neg_inv_tau2, sm.q0,
+                             sm.compiled_search)
         self.n_local_ += 1  # a search answered without the ψ fallback
         return lo + u * (hi - lo), float(v)
 

@@ -23,6 +23,8 @@ import numpy as np
 from lazyrl.memory.forest_query import knn_into
 from lazyrl.memory.index import IntArray
 from lazyrl.memory.kernels import get_kernel
+from lazyrl.memory.kr_kernels import KR
+from lazyrl.memory.lwr_kernels import KERNEL_CODES, lwr_coefficients_into
 from lazyrl.memory.smoothers import predict_linear, smoother_coefficients
 from lazyrl.memory.store import InstanceStore
 from lazyrl.types import FloatArray
@@ -47,6 +49,13 @@ class Smoother:
         The kernel of squared distances.
     kr_gaussian : bool
         KR with the Gaussian kernel and no prior weight: the compiled paths apply.
+    lwr : tuple or None
+        ``(kernel code, τ, ridge)`` for LWR without a prior weight, whose single-ψ
+        coefficients and greedy search are compiled (:mod:`lazyrl.memory.lwr_kernels`);
+        None otherwise.
+    compiled_search : tuple or None
+        The ``lwr`` argument of :func:`lazyrl.memory.kr_kernels.greedy_scalar` when the
+        greedy search of a scalar action is compiled (``KR`` or :attr:`lwr`), else None.
     positive_weights : bool
         Every neighbour's KR coefficient is positive (no underflow within the radius).
 
@@ -65,6 +74,9 @@ class Smoother:
         self.neg_inv_tau2 = -1.0 / self.tau**2
         self.kr_gaussian = (self.smoother == "kr" and self.kernel == "gaussian"
                             and self.prior_weight == 0)
+        self.lwr = ((KERNEL_CODES[self.kernel], float(self.tau), float(self.ridge))
+                    if self.smoother == "lwr" and self.prior_weight == 0 else None)
+        self.compiled_search = KR if self.kr_gaussian else self.lwr
         # KR coefficients of every neighbour (within the radius) are positive: no underflow
         self.positive_weights = self.smoother == "kr" and (
             (self.kernel == "gaussian" and self.radius**2 < 700)
@@ -130,6 +142,9 @@ class Neighbours:
         if sm.kr_gaussian:
             w = np.exp(d2 * sm.neg_inv_tau2)
             g = w / max(float(w.sum()), 1e-300)
+        elif sm.lwr is not None:  # one compiled solve, not a dozen numpy calls
+            g = np.empty(ids.size)
+            lwr_coefficients_into(store.psi_rows, ids, d2, ids.size, z, *sm.lwr, g)
         else:
             g = sm.coefficients(store, self.z[None, :], ids[None, :], d2[None, :])[0]
         self.ids, self.d2, self.g = ids, d2, g
