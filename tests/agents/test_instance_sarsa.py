@@ -284,3 +284,20 @@ def test_learns_cart_centering_from_plus_minus_one(name, seeds):
     assert sum(r <= bound for r in returns) <= 1, returns
     score = (np.median(returns) - r_zero) / (r_lqr - r_zero)
     assert score > 0.6, (returns, score)
+
+
+@pytest.mark.parametrize("name", ["kr-q", "lwr-q"])
+def test_the_fused_real_step_learns_what_act_then_observe_learns(name, monkeypatch):
+    """The agents' real step is one ``InstanceQ.sarsa_step``; the separate calls it fuses
+    (the greedy search with exploration, then Q̂(s′, a′) and the update) give the same run."""
+    runs = []
+    for fused in (True, False):
+        env = gym.make("lazyrl/CartCentering-v0")
+        agent = make_agent(name, env, seed=3)
+        if not fused:
+            monkeypatch.setattr(agent, "_step", super(InstanceSarsa, agent)._step)
+        agent.learn(env, trials=3)
+        runs.append((agent.memory.values_.copy(), [r["return"] for r in agent.history_],
+                     agent.n_updates_, agent.n_inserts_))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert runs[0][1:] == runs[1][1:]

@@ -224,6 +224,14 @@ class BaseAgent(abc.ABC):
         be taken at ``t.next_obs`` (``None`` when the step terminated). The default learns
         nothing."""
 
+    def _step(self, t: Transition) -> FloatArray | None:
+        """The next action at ``t.next_obs`` (``None`` when ``t`` terminated), chosen before
+        learning from ``t``, as SARSA needs it: :meth:`_act`, then :meth:`_observe`. An agent
+        that does both in one call overrides this with the same numbers."""
+        next_action = None if t.terminated else self._act(t.next_obs)
+        self._observe(t, next_action)
+        return next_action
+
     def _begin_trial(self, obs: FloatArray) -> None:
         """Called after each ``reset``."""
 
@@ -279,8 +287,7 @@ class BaseAgent(abc.ABC):
             length += 1
             for name in events:
                 counts[name] += int(bool(info.get(name, False)))
-            next_action = None if terminated else self._act(next_obs)
-            self._observe(Transition(obs, action, reward, next_obs, terminated), next_action)
+            next_action = self._step(Transition(obs, action, reward, next_obs, terminated))
             if terminated or truncated:
                 break
             assert next_action is not None  # not terminated, so an action was chosen

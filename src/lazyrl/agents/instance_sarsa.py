@@ -21,7 +21,7 @@ import numpy as np
 from lazyrl.agents.sarsa import SarsaAgent
 from lazyrl.agents.settings import ExplorationConfig, MemoryConfig, resolve
 from lazyrl.memory import InstanceQ, UpdateResult
-from lazyrl.types import FloatArray
+from lazyrl.types import FloatArray, Transition
 
 __all__ = ["LEARNER_MEMORY", "InstanceLearner", "InstanceSarsa", "instance_memory"]
 
@@ -107,6 +107,26 @@ class InstanceSarsa(SarsaAgent):
                          obs_bounds=obs_bounds)
         self.memory = instance_memory(self, configs["memory"])
         self.learner = InstanceLearner(self.memory)
+
+    def _step(self, t: Transition) -> FloatArray | None:
+        """The real SARSA step as one memory call (:meth:`InstanceQ.sarsa_step
+        <lazyrl.memory.InstanceQ.sarsa_step>`): the greedy search at s′, this agent's
+        exploration, Q̂(s′, a′) and the update at (s, a), the same numbers and random draws
+        as :meth:`_act` then :meth:`_observe` (which a learner other than the memory's
+        still takes)."""
+        if type(self.learner) is not InstanceLearner:
+            return super()._step(t)
+
+        def explore(greedy: FloatArray) -> FloatArray:
+            action = np.clip(np.asarray(greedy, dtype=np.float64), self.action_low,
+                             self.action_high)
+            return self.exploration.perturb(action, self.rng)
+
+        next_action, result = self.memory.sarsa_step(t.obs, t.action, float(t.reward),
+                                                     t.next_obs, bool(t.terminated), self.gamma,
+                                                     explore)
+        self._count(result)
+        return next_action
 
     def _registered_name(self) -> str:
         return f"{self.memory.smoother}-q"

@@ -170,13 +170,17 @@ class SarsaAgent(BaseAgent):
         """:meth:`update` of a checked transition (``learn`` checks each step once, as it
         comes from the env)."""
         result = self.learner.td_update(t.obs, t.action, self.sarsa_target(t, next_action))
+        self._count(result)
+        return result
+
+    def _count(self, result: TDResult) -> None:
+        """The agent's and the trial's counts of one update."""
         self.n_updates_ += 1
         self._trial_updates += 1
         if result.inserted:
             self.n_inserts_ += 1
             self._trial_inserts += 1
         self._trial_abs_td += abs(float(result.td_error))
-        return result
 
     # -- BaseAgent hooks ----------------------------------------------------------------
 
