@@ -64,29 +64,11 @@ def _native(fn: Any) -> int | None:
     return entry[1] if entry is not None and entry[0] is fn else None
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _binary(op: int, x: float, y: float) -> float:
-    if op == ADD:
-        return x + y
-    if op == SUB:
-        return x - y
-    if op == MUL:
-        return x * y
-    if op == DIV:
-        return x / y
-    if op == LT:
-        return 1.0 if x < y else 0.0
-    if op == LE:
-        return 1.0 if x <= y else 0.0
-    if op == GT:
-        return 1.0 if x > y else 0.0
-    if op == GE:
-        return 1.0 if x >= y else 0.0
-    if op == EQ:
-        return 1.0 if x == y else 0.0
-    if op == NE:
-        return 1.0 if x != y else 0.0
-    if x != x:  # MIN / MAX: a NaN wins, else the first only when strictly smaller/larger
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _min_max(op: int, x: float, y: float) -> float:
+    """numpy's ``minimum``/``maximum``: a NaN wins, else ``x`` only if strictly
+    smaller/larger (so of two equal zeros the second, as numpy's loops give)."""
+    if x != x:
         return x
     if y != y:
         return y
@@ -96,41 +78,74 @@ def _binary(op: int, x: float, y: float) -> float:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _unary(op: int, x: float) -> float:
-    if op == NEG:
-        return -x
-    if op == ABS:
-        return abs(x)
-    if op == SQRT:
-        return np.sqrt(x)
-    if op == SIN:
-        return np.sin(x)
-    if op == COS:
-        return np.cos(x)
-    if op == SQUARE:
-        return x * x
-    return 1.0 / x  # RECIP
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
 def exec_code(code: NDArray[np.int64], consts: FloatArray, vals: FloatArray, pc: int) -> int:
     """Run ``code`` from row ``pc`` on the store ``vals (slots, n)`` in place; return the
-    row of the first foreign instruction, or ``len(code)`` when done."""
+    row of the first foreign instruction, or ``len(code)`` when done.
+
+    One branch per instruction, then a plain loop over the ``n`` columns (which LLVM may
+    vectorize: every operation is elementwise, nothing is reassociated)."""
     n = vals.shape[1]
     while pc < code.shape[0]:
         op, d, a, b = code[pc, 0], code[pc, 1], code[pc, 2], code[pc, 3]
+        out, x, y = vals[d], vals[a], vals[b]
         if op == FOREIGN:
             return pc
         if op == CONST:
-            c = consts[a]
+            out[:] = consts[a]
+        elif op == ADD:
             for i in range(n):
-                vals[d, i] = c
-        elif op < NEG or op >= LT:
+                out[i] = x[i] + y[i]
+        elif op == SUB:
             for i in range(n):
-                vals[d, i] = _binary(op, vals[a, i], vals[b, i])
-        else:
+                out[i] = x[i] - y[i]
+        elif op == MUL:
             for i in range(n):
-                vals[d, i] = _unary(op, vals[a, i])
+                out[i] = x[i] * y[i]
+        elif op == DIV:
+            for i in range(n):
+                out[i] = x[i] / y[i]
+        elif op == NEG:
+            for i in range(n):
+                out[i] = -x[i]
+        elif op == ABS:
+            for i in range(n):
+                out[i] = abs(x[i])
+        elif op == SQRT:
+            for i in range(n):
+                out[i] = np.sqrt(x[i])
+        elif op == SIN:
+            for i in range(n):
+                out[i] = np.sin(x[i])
+        elif op == COS:
+            for i in range(n):
+                out[i] = np.cos(x[i])
+        elif op == SQUARE:
+            for i in range(n):
+                out[i] = x[i] * x[i]
+        elif op == RECIP:
+            for i in range(n):
+                out[i] = 1.0 / x[i]
+        elif op == LT:
+            for i in range(n):
+                out[i] = 1.0 if x[i] < y[i] else 0.0
+        elif op == LE:
+            for i in range(n):
+                out[i] = 1.0 if x[i] <= y[i] else 0.0
+        elif op == GT:
+            for i in range(n):
+                out[i] = 1.0 if x[i] > y[i] else 0.0
+        elif op == GE:
+            for i in range(n):
+                out[i] = 1.0 if x[i] >= y[i] else 0.0
+        elif op == EQ:
+            for i in range(n):
+                out[i] = 1.0 if x[i] == y[i] else 0.0
+        elif op == NE:
+            for i in range(n):
+                out[i] = 1.0 if x[i] != y[i] else 0.0
+        else:  # MIN, MAX
+            for i in range(n):
+                out[i] = _min_max(op, x[i], y[i])
         pc += 1
     return pc
 

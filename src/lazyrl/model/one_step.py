@@ -170,6 +170,9 @@ class OneStep:
         self.hyper = np.array([fits.ridge, fits.var_floor, 2.0, float(fits.learn_variance)])
         self.prior = np.array([fits._prior_var[m] for m in fits._gauss], dtype=np.float64)
         self.n_obs, self.n_act = g.n_obs, g.n_act
+        self.blocks = [g.weights[g.level_of[m][0]][g.level_of[m][1], g.rows[m]]
+                       for m in st.order]
+        """Each node's entries of its level's block matrix, as views (``set_coef``'s)."""
 
     def fit(self, fits: NodeFits, obs: ArrayLike, action: ArrayLike, reward: ArrayLike,
             next_obs: ArrayLike, terminated: ArrayLike) -> dict[str, FloatArray] | None:
@@ -224,21 +227,21 @@ class OneStep:
         bank.n_ += 1
         d = theta - bank.coef_
         bank.coef_, bank.rss_ = theta, rss
+        coef = theta.copy()  # the model's θ_i: views of one fresh array, not of the bank's
         delta: dict[str, FloatArray] = {}
-        for i, name in enumerate(fits._gauss):
-            p = fits._g.size[name]
+        for i, (name, p) in enumerate(zip(fits._gauss, self.sizes.tolist(), strict=True)):
             delta[name] = d[i, :p]
-            fits.coef_[name] = theta[i, :p].copy()
-            if fits.learn_variance:
-                fits.noise_var_[name] = float(var[i])
+            fits.coef_[name] = coef[i, :p]
+        if fits.learn_variance:
+            fits.noise_var_.update(zip(fits._gauss, var.tolist(), strict=True))
         label = np.array([t])
         for b, name in enumerate(fits._bern):
             node = fits._logit[name]
             delta[name] = node.update(bphi[b : b + 1, : node.size], label)
             fits.coef_[name] = node.coef_.copy()
         fits.n_updates_ += 1
-        for name in fits.structure.order:
-            fits._g.set_coef(name, fits.coef_[name])
+        for name, block in zip(fits.structure.order, self.blocks, strict=True):
+            block[:] = fits.coef_[name]
         return {name: delta[name] for name in fits.structure.order}
 
 
