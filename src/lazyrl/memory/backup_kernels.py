@@ -233,10 +233,8 @@ def backup_round(mem: InstanceQ, obs: ArrayLike, actions: ArrayLike, outcome: An
     units. Inputs are checked before anything changes: a non-finite outcome or target is a
     ValueError and leaves the memory as it was.
     """
-    zs, za = mem._scale(obs, actions)
-    b = za.shape[0]
-    z = np.ascontiguousarray(np.concatenate(
-        [np.broadcast_to(zs, (b, mem.obs_dim)), za], axis=1))
+    z = np.ascontiguousarray(mem.scaled_pairs(obs, actions))
+    b = z.shape[0]
     nxt = check_rows(outcome[0], mem.obs_dim, "the model's next states")
     r = np.ascontiguousarray(np.asarray(outcome[1], dtype=np.float64).reshape(-1))
     p = np.ascontiguousarray(np.asarray(outcome[2], dtype=np.float64).reshape(-1))

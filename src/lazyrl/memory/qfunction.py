@@ -172,8 +172,9 @@ class InstanceQ:
                              f"{s.shape[0]} and {a.shape[0]}")
         return self._obs_scaler.transform(s), self._act_scaler.transform(a)
 
-    def _pairs(self, obs: ArrayLike, actions: ArrayLike) -> FloatArray:
-        """Scaled ψ ``(m, dim)`` of validated rows (one observation may pair with many)."""
+    def scaled_pairs(self, obs: ArrayLike, actions: ArrayLike) -> FloatArray:
+        """Scaled ψ ``(m, dim)`` of ``(obs, actions)`` rows, checked (finite, the right
+        widths, one row each or one observation for all) before anything else reads them."""
         zs, za = self._scale(obs, actions)
         return np.concatenate([np.broadcast_to(zs, (za.shape[0], self.obs_dim)), za], axis=1)
 
@@ -215,7 +216,7 @@ class InstanceQ:
             g = np.zeros((1, max(self.k, c)))
             ids[0, :c], g[0, :c] = ent.ids, ent.g
             return ids, g
-        ids, d2, g = self.smoothing.exact(self.store, self._pairs(obs, actions))
+        ids, d2, g = self.smoothing.exact(self.store, self.scaled_pairs(obs, actions))
         return ids, np.where(np.isfinite(d2), g, 0.0)
 
     def smooth_dense(
@@ -225,14 +226,14 @@ class InstanceQ:
         scaled distances and coefficients ``(m, K)``, dense over the index's candidates
         (non-neighbours carry ``d2 = inf`` and ``g = 0``; K may exceed ``k``). Pass it to
         :meth:`update_batch` as ``neighbours`` while the memory is unchanged."""
-        return self.smoothing.exact(self.store, self._pairs(obs, actions))
+        return self.smoothing.exact(self.store, self.scaled_pairs(obs, actions))
 
     def predict(self, obs: ArrayLike, actions: ArrayLike) -> FloatArray:
         """Q̂(s, a) for a batch ``(m,)``; one observation may pair with many actions."""
         z = self._scale_one(obs, actions)
         if z is not None:
             return np.array([self.smoothing.value(self.store, z)])
-        ids, _, g = self.smoothing.exact(self.store, self._pairs(obs, actions))
+        ids, _, g = self.smoothing.exact(self.store, self.scaled_pairs(obs, actions))
         return predict_linear(g, self.store.values[ids], self.q0)
 
     # -- learning -----------------------------------------------------------------------
