@@ -40,8 +40,8 @@ Bernoulli nodes — online Laplace logistic regression
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from typing import Any, cast
+from collections.abc import Sequence
+from typing import cast
 
 import numba
 import numpy as np
@@ -307,45 +307,29 @@ class LogisticNode:
     def update(self, phi: FloatArray, y: NDArray[np.floating]) -> FloatArray:
         """Absorb rows ``phi`` ``(n, size)`` with labels ``y`` ``(n,)`` in order; return Δθ.
 
-        Per row: ``H⁻¹φ`` by LAPACK (numpy's own solver, called without its wrapper), the
-        two dot products by numpy, the mode and the new ``m``, ``H`` in one compiled call
-        (:func:`_laplace_absorb`, elementwise the same arithmetic as numpy's).
+        Each row is one compiled call, :func:`_laplace_row`.
         """
-        old = self.coef_.copy()
+        old = self.coef_
         m, h = self.coef_, self.precision_
-        for row, label in zip(phi, np.asarray(y, dtype=np.float64), strict=True):
-            hinv_phi = _solve(h, row)
-            m, h = _laplace_absorb(m, h, row, hinv_phi, float(row @ m),
-                                   float(row @ hinv_phi), float(label))
+        for row, label in zip(np.asarray(phi, dtype=np.float64),
+                              np.asarray(y, dtype=np.float64).tolist(), strict=True):
+            m, h = _laplace_row(m, h, np.ascontiguousarray(row), label)
         self.coef_, self.precision_ = m, h
         return self.coef_ - old
 
 
-def _solve(h: FloatArray, b: FloatArray) -> FloatArray:
-    """``numpy.linalg.solve(h, b)`` for a float64 matrix and vector: its LAPACK gufunc
-    directly (same bits, a fifth of the cost); through numpy's wrapper, which raises
-    ``LinAlgError``, if the answer is not finite."""
-    out = _solve1(h, b, signature="dd->d") if _solve1 is not None else None
-    if out is None or not np.all(np.isfinite(out)):
-        out = np.linalg.solve(h, b)
-    return cast(FloatArray, out)
-
-
-_solve1: Callable[..., Any] | None
-try:  # numpy's private module, stable since numpy 1.8; numpy.linalg.solve calls it
-    from numpy.linalg import _umath_linalg
-
-    _solve1 = _umath_linalg.solve1
-except (ImportError, AttributeError):  # pragma: no cover - a numpy without it
-    _solve1 = None
-
-
 @numba.njit(cache=True, nogil=True)
-def _laplace_absorb(m: FloatArray, h: FloatArray, row: FloatArray, hinv_phi: FloatArray,
-                    z0: float, s: float, label: float) -> tuple[FloatArray, FloatArray]:
-    """One Laplace step given ``H⁻¹φ``, ``z0 = φᵀm`` and ``s = φᵀH⁻¹φ``: the new mean
-    ``m − H⁻¹φ·(σ(z*) − y)`` and precision ``H + σ'(z*)·φφᵀ``, as new arrays."""
-    z = laplace_logit_mode(z0, s, label)
+def _laplace_row(m: FloatArray, h: FloatArray, row: FloatArray,
+                 label: float) -> tuple[FloatArray, FloatArray]:
+    """One sequential Laplace step, as new arrays: the mean ``m − H⁻¹φ·(σ(z*) − y)`` and the
+    precision ``H + σ'(z*)·φφᵀ``, ``z*`` from :func:`laplace_logit_mode`.
+
+    ``H⁻¹φ`` and the two dot products are LAPACK's ``gesv`` and BLAS's ``dot`` as numba
+    calls them (scipy's OpenBLAS), which gave numpy's bits on every system we tried; the
+    rest is elementwise, in numpy's order. The tests hold it to the numpy code it replaced.
+    """
+    hinv_phi = np.linalg.solve(h, row)
+    z = laplace_logit_mode(np.dot(row, m), np.dot(row, hinv_phi), label)
     sig = _sigmoid(z)
     c, w = sig - label, sig * (1.0 - sig)
     p = m.shape[0]

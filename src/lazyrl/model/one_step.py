@@ -8,7 +8,8 @@ the transition (finite values, ``terminated`` 0/1), evaluates the feature progra
 with :func:`~lazyrl.model.interpreter.exec_code`, checks every feature, then absorbs the
 Gaussian nodes' rows into their factors and solves for θ and the variances — the same
 kernels (:mod:`lazyrl.model.estimators`) and the same arithmetic as the batch path, so the
-coefficients are identical bit for bit. The Bernoulli nodes' Laplace update stays numpy's.
+coefficients are identical bit for bit. The Bernoulli node's Laplace update follows, one
+more compiled call (``LogisticNode.update``).
 
 When the inputs are not a single transition of the expected shapes, or a check fails, the
 fast path declines and the general path runs: it raises the same ``ValueError`` naming the
