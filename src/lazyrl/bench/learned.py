@@ -153,18 +153,18 @@ def _learned_rows(env_id: str, sizes: tuple[int, ...], naive: bool) -> list[dict
 def _record(agent: Any, env: gym.Env, recent: list[tuple[Any, ...]]) -> list[tuple[Any, ...]]:
     """One learning trial of ``agent``, its transitions appended to ``recent``."""
     seen: list[tuple[Any, ...]] = []
-    original = agent._observe
+    original = agent._step  # every real step passes here (kr-q's fused step included)
 
-    def observe(tr: Any, next_action: Any) -> Any:
+    def step(tr: Any) -> Any:
         seen.append((np.array(tr.obs), np.array(tr.action), float(tr.reward),
                      np.array(tr.next_obs), bool(tr.terminated)))
-        return original(tr, next_action)
+        return original(tr)
 
-    agent._observe = observe
+    agent._step = step
     try:
         agent.learn(env, 1)
     finally:
-        del agent._observe
+        del agent._step
     return (recent + seen)[-REPLAY:]
 
 
