@@ -9,7 +9,10 @@ Subclasses implement three hooks and inherit :meth:`BaseAgent.learn`:
   :class:`~lazyrl.types.Transition`; ``next_action`` is the action about to be taken at
   its ``next_obs`` (SARSA, paper §2), ``None`` when the step was terminal.
 
-and optionally ``_begin_trial(obs)``, ``_end_trial()`` and ``_trial_stats()``.
+and optionally ``_begin_trial(obs)``, ``_end_trial()`` and ``_trial_stats()``. Each real
+step goes through ``_step(transition)``, which calls ``_act`` at the next observation and
+then ``_observe``; an agent that does both in one call (kr-q and lwr-q: the memory's fused
+SARSA step) overrides it with the same numbers.
 """
 
 from __future__ import annotations
