@@ -124,9 +124,11 @@ class DPN(NodeFits):
         return vals, feats
 
     def _collect(self, values: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        st = self.structure
-        nxt = np.stack([values[self._g.var_slot[m]] for m in st.next_state_nodes], axis=1)
-        return nxt, values[self._g.var_slot[REWARD]], values[self._g.var_slot[TERMINATED]]
+        """``(next_obs (n, obs_dim), reward (n,), p_terminated (n,))`` from a value store;
+        ``next_obs`` C-contiguous, as ``numpy.stack`` of its columns gave it."""
+        g = self._g
+        nxt = np.ascontiguousarray(values[g.next_rows].T)
+        return nxt, values[g.var_slot[REWARD]], values[g.var_slot[TERMINATED]]
 
     def mean_next(self, obs: ArrayLike, action: ArrayLike) -> MeanNext:
         """The mean outcome of ``(s, a)``, propagated through the DAG (docs/design.md §4.6).

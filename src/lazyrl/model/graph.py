@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from lazyrl.model.features import FeatureProgram
 from lazyrl.model.interpreter import Code, CompiledProgram
-from lazyrl.model.structure import Structure
+from lazyrl.model.structure import Structure, next_name
 from lazyrl.types import FloatArray
 
 
@@ -166,7 +166,7 @@ class CompiledGraph:
                         zip(self.levels, widths, strict=True)]
         self._compile()
 
-    _TRANSIENT = ("compiled", "level_codes", "all_code", "level_gather")
+    _TRANSIENT = ("compiled", "level_codes", "all_code", "level_gather", "next_rows")
     """Attributes derived from the others, never saved: :meth:`__setstate__` rebuilds them,
     so no index array read from a file reaches the compiled interpreter."""
 
@@ -178,6 +178,9 @@ class CompiledGraph:
                                         for k, order in enumerate(self.level_order)]
         self.all_code = self.compiled.code(self.all_order, constants=True)
         self.level_gather = [self.gather(nodes) for nodes in self.levels]
+        states = list(self.var_slot)[: self.n_obs]  # the variables begin with the state's
+        self.next_rows = np.array([self.var_slot[next_name(x)] for x in states], dtype=np.intp)
+        """The store rows of the next-state nodes, in state order."""
 
     def __getstate__(self) -> dict[str, Any]:
         return {k: v for k, v in self.__dict__.items() if k not in self._TRANSIENT}
