@@ -30,6 +30,7 @@ from lazyrl.experiments.preflight import load_experiment
 from lazyrl.experiments.results import write_analysis, write_results, write_run_config
 from lazyrl.experiments.runfiles import CONFIG_FILE, SUMMARY_FILE, load_run
 from lazyrl.experiments.tasks import Task, TaskResult, build_tasks
+from lazyrl.experiments.warmup import warm_kernels
 from lazyrl.experiments.workers import dispatch
 
 
@@ -156,8 +157,14 @@ def _start(plan: Plan, quick: bool, progress: bool | None, strict: bool,
 
 def _run(tasks: list[Task], jobs: int, progress: bool | None, desc: str,
          run_dir: Path) -> list[TaskResult]:
-    """Run ``tasks``, saving each one's cell file as it finishes."""
+    """Run ``tasks``, saving each one's cell file as it finishes; with several workers,
+    their kernels are compiled here first (:func:`~lazyrl.experiments.warmup.warm_kernels`),
+    so the workers load them instead of each compiling the same ones."""
     show = sys.stderr.isatty() if progress is None else progress
+    if jobs > 1 and len(tasks) > 1:
+        seconds = warm_kernels(tasks)
+        if show:
+            print(f"kernels ready in {seconds:.1f} s", file=sys.stderr)
     return dispatch(tasks, jobs, show, desc, on_done=lambda r: cells.save_cell(run_dir, r))
 
 
