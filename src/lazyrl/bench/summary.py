@@ -10,8 +10,8 @@ The numpy paths are:
 * planning: the same agents with the compiled round switched off
   (:func:`numpy_rounds`), so each round runs ``cheap_action``, ``predict`` and
   ``update_batch`` as separate batched numpy calls over the same compiled index;
-* the DPN update: the normal equations of the cart-pole structure's Gaussian nodes, one
-  ``numpy.linalg.solve`` each (:mod:`lazyrl.bench.model`).
+* the DPN update: the same transitions through the model's general numpy path, as batches
+  of one (:mod:`lazyrl.bench.model`, which also times hand-written normal equations).
 
 The peak RSS of ``lazyrl bench memory`` is measured on a child process. ``lazyrl
 reproduce --quick`` is not run here (it takes minutes); docs/performance.md gives its wall
@@ -136,8 +136,9 @@ def _cartpole_step(trials: int) -> float:
 def _model_row(quick: bool) -> dict[str, Any]:
     result = model.run(quick=quick)
     fit = {r["impl"]: r["us_per_call"] for r in result["rows"]
-           if r["operation"].startswith("partial_fit")}
-    return _row("DPN partial_fit, cart-pole", fit["numpy normal equations"],
+           if r["operation"].startswith("partial_fit")
+           and r.get("structure", "cart-pole") == "cart-pole"}
+    return _row("DPN partial_fit, cart-pole", fit["lazyrl, numpy path"],
                 fit["lazyrl DPN"], "µs", TARGETS["DPN partial_fit"])
 
 
