@@ -10,7 +10,7 @@ def _plan(tmp_path):
     return runner.prepare("fig3-prioritized-sweeping", out=tmp_path / "run", quick=True)
 
 
-def test_each_distinct_env_and_agent_runs_once_for_a_few_steps(tmp_path, monkeypatch):
+def test_each_distinct_kind_of_env_and_agent_runs_once_for_a_few_trials(tmp_path, monkeypatch):
     plan = _plan(tmp_path)
     made, steps = [], []
     real = tasks.AgentRun.make
@@ -30,10 +30,11 @@ def test_each_distinct_env_and_agent_runs_once_for_a_few_steps(tmp_path, monkeyp
 
     monkeypatch.setattr(tasks.AgentRun, "make", spy)
     warmup.warm_kernels(plan.tasks)
-    distinct = {(t.env.spec.id, t.agent.spec.name, repr(sorted(t.agent.params.items())))
-                for t in plan.tasks if getattr(t, "agent", None) is not None}
-    assert len(made) == len(distinct) > 1
-    assert steps and max(steps) <= warmup.WARM_STEPS
+    learning = [t for t in plan.tasks if getattr(t, "agent", None) is not None]
+    distinct = {warmup._key(t) for t in learning}
+    # presets that differ only in their budget share their kernels: ps-10, ps-100, ps@3ms
+    assert 1 < len(made) == len(distinct) < len({t.agent.spec.name for t in learning})
+    assert steps and max(steps) <= warmup.WARM_TRIAL
 
 
 def test_an_agent_that_fails_is_left_to_its_cell(tmp_path, monkeypatch):
