@@ -108,7 +108,8 @@ def _row(n: int, quick: bool, rng: np.random.Generator) -> dict[str, Any]:
     mem, build_s = _memory(n, rng)
     k, r2, tau = mem.k, (mem.radius * mem.tau) ** 2, mem.tau
     q = rng.random((1000, DIM_S + DIM_A))
-    pts, vals = mem.points_.copy(), mem.values_.copy()
+    # views: nothing changes the memory until the brute-force reference is done with them
+    pts, vals = mem.points_, mem.values_
     state = {"i": 0}
 
     def single() -> None:
