@@ -22,7 +22,6 @@ those with ``g_i ≠ 0``; ``"sum"`` adds every row's ``α δ_r g_ri`` in row ord
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING, Any
 
 import numba
@@ -30,7 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lazyrl.memory.forest_query import knn_into
-from lazyrl.memory.kr_kernels import cheap_actions
+from lazyrl.memory.kr_kernels import _kr_coefficients, cheap_actions
 from lazyrl.memory.learning import BatchUpdateResult, insert_rows
 from lazyrl.memory.persistence import check_rows
 from lazyrl.types import FloatArray
@@ -54,14 +53,9 @@ def _kr_value(fa: tuple, values: FloatArray, z: FloatArray, k: int, r2: float,
     """Q̂ at the scaled ψ ``z``; ``ids, d2, g[:k]`` hold its neighbours in (d², id) order and
     their coefficients, padded with (−1, inf, 0)."""
     count = knn_into(fa, z, k, r2, ids, d2)
-    total = 0.0
-    for a in range(count):
-        g[a] = math.exp(d2[a] * neg_inv_tau2)
-        total += g[a]
-    total = max(total, 1e-300)
+    _kr_coefficients(d2, count, neg_inv_tau2, g)  # kr_predict's, without its sort by id
     acc = 0.0
     for a in range(count):
-        g[a] = g[a] / total
         acc += g[a] * (values[ids[a]] - q0)
     for a in range(count, k):
         g[a] = 0.0
