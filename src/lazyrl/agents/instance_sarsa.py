@@ -116,15 +116,9 @@ class InstanceSarsa(SarsaAgent):
         still takes)."""
         if type(self.learner) is not InstanceLearner:
             return super()._step(t)
-
-        def explore(greedy: FloatArray) -> FloatArray:
-            action = np.clip(np.asarray(greedy, dtype=np.float64), self.action_low,
-                             self.action_high)
-            return self.exploration.perturb(action, self.rng)
-
         next_action, result = self.memory.sarsa_step(t.obs, t.action, float(t.reward),
                                                      t.next_obs, bool(t.terminated), self.gamma,
-                                                     explore)
+                                                     self._explore)
         self._count(result)
         return next_action
 

@@ -190,10 +190,17 @@ class SarsaAgent(BaseAgent):
         return np.clip(super()._check_obs(obs, name), *self._obs_box)
 
     def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
-        action = np.asarray(self.greedy_action(obs)[0], dtype=np.float64)
-        action = np.clip(action, self.action_low, self.action_high)
+        greedy = self.greedy_action(obs)[0]
         if deterministic:
-            return action
+            return np.clip(np.asarray(greedy, dtype=np.float64), self.action_low,
+                           self.action_high)
+        return self._explore(greedy)
+
+    def _explore(self, greedy: Any) -> FloatArray:
+        """The behaviour action from a greedy one: clipped into the box, then perturbed by
+        the exploration noise (one draw from the agent's random stream)."""
+        action = np.clip(np.asarray(greedy, dtype=np.float64), self.action_low,
+                         self.action_high)
         return self.exploration.perturb(action, self.rng)
 
     def _observe(self, t: Transition, next_action: FloatArray | None) -> None:
