@@ -114,7 +114,7 @@ def solve_factor(r: FloatArray, ridge: float, n: int) -> tuple[FloatArray, Float
 
 
 @numba.njit(cache=True, nogil=True)
-def _absorb_row(r: FloatArray, row: FloatArray) -> None:
+def absorb_row(r: FloatArray, row: FloatArray) -> None:
     """Rotate one row into the upper-triangular ``r (q, q)`` in place (Givens), so that
     ``r'ᵀr' = rᵀr + row rowᵀ``; ``row`` is overwritten."""
     q = r.shape[0]
@@ -138,12 +138,16 @@ def _qr_update_compiled(r: FloatArray, rows: FloatArray) -> None:
     for i in range(r.shape[0]):
         for t in range(rows.shape[1]):
             work[:] = rows[i, t]
-            _absorb_row(r[i], work)
+            absorb_row(r[i], work)
 
 
 @numba.njit(cache=True, nogil=True)
-def _solve_factor_compiled(r: FloatArray, ridge: float, n: int, floor: float,
-                           theta: FloatArray, rss: FloatArray) -> None:
+def solve_factor_into(r: FloatArray, ridge: float, n: int, floor: float,
+                      theta: FloatArray, rss: FloatArray) -> None:
+    """The compiled kernel of :func:`solve_factor_compiled`: each node's scaled-ridge
+    coefficients and residual sum of squares from its factor ``r[i]``, written into
+    ``theta[i]`` and ``rss[i]`` (columns with a scale below ``floor`` are not scaled).
+    Kernels that update a factor themselves (:mod:`lazyrl.model.one_step`) call it."""
     k, q = r.shape[0], r.shape[1]
     p = q - 1
     work, row, scale = np.empty((q, q)), np.empty(q), np.empty(p)
@@ -163,7 +167,7 @@ def _solve_factor_compiled(r: FloatArray, ridge: float, n: int, floor: float,
         for j in range(p):  # the ridge rows √λ e_j
             row[:] = 0.0
             row[j] = root
-            _absorb_row(work, row)
+            absorb_row(work, row)
         norm2 = 0.0
         for j in range(p - 1, -1, -1):  # back substitution for β = Sθ
             acc = work[j, p]
@@ -189,7 +193,7 @@ def solve_factor_compiled(r: FloatArray, ridge: float, n: int) -> tuple[FloatArr
     rotations, then back substitution): equal to it up to rounding."""
     k, q, _ = r.shape
     theta, rss = np.empty((k, q - 1)), np.empty(k)
-    _solve_factor_compiled(np.ascontiguousarray(r), float(ridge), int(n), SCALE_FLOOR,
+    solve_factor_into(np.ascontiguousarray(r), float(ridge), int(n), SCALE_FLOOR,
                            theta, rss)
     return theta, rss
 
@@ -365,6 +369,7 @@ __all__ = [
     "SCALE_FLOOR",
     "GaussianBank",
     "LogisticNode",
+    "absorb_row",
     "bernoulli_log_pmf",
     "gaussian_log_density",
     "laplace_logit_mode",
@@ -372,4 +377,5 @@ __all__ = [
     "qr_update_compiled",
     "solve_factor",
     "solve_factor_compiled",
+    "solve_factor_into",
 ]

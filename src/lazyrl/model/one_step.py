@@ -24,7 +24,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from lazyrl.model.estimators import SCALE_FLOOR, _absorb_row, _solve_factor_compiled
+from lazyrl.model.estimators import SCALE_FLOOR, absorb_row, solve_factor_into
 from lazyrl.model.interpreter import exec_code
 from lazyrl.model.structure import REWARD, TERMINATED
 from lazyrl.types import FloatArray
@@ -121,9 +121,9 @@ def fit_one(code: NDArray[np.int64], consts: FloatArray, vals: FloatArray, pc: i
             ymin[i] = y
         if not ymax[i] > y:
             ymax[i] = y
-        _absorb_row(fac[i], row)
+        absorb_row(fac[i], row)
     if k:
-        _solve_factor_compiled(fac, hyper[0], n_rows, SCALE_FLOOR, theta, rss)
+        solve_factor_into(fac, hyper[0], n_rows, SCALE_FLOOR, theta, rss)
         if hyper[3] != 0.0:
             _variances(rss, ymin, ymax, sizes, n_seen, hyper[1], hyper[2], prior, var)
     return DONE
