@@ -46,6 +46,7 @@ from lazyrl.planning.base import Budget, RealStep
 from lazyrl.planning.candidates import RandomCandidates
 from lazyrl.planning.planners import make_planner
 from lazyrl.planning.predecessors import Predecessors
+from lazyrl.planning.shooting import shooting_action
 from lazyrl.types import FloatArray, Transition
 
 __all__ = ["ModelBasedAgent"]
@@ -114,6 +115,8 @@ class ModelBasedAgent(SarsaAgent):
         plan_rng = np.random.default_rng(self._spare_stream.spawn(1)[0])
         self.planner = make_planner(p.kind, self.memory, self.model, self.candidates,
                                     **self._planner_options(plan_rng))
+        if p.act_by == "model":  # its own stream: the other streams draw as without it
+            self._act_rng = np.random.default_rng(self._spare_stream.spawn(1)[0])
         self.n_backups_ = 0
         self._reset_model_counters()
 
@@ -177,6 +180,23 @@ class ModelBasedAgent(SarsaAgent):
         before = self.planner.stats.backups
         self.planner.plan(step, self.budget)
         self.n_backups_ += self.planner.stats.backups - before
+
+    def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
+        """Greedy on Q̂ (paper §2), or with ``act_by="model"`` and a fitted model the first
+        action of the best sampled action sequence through the model
+        (:func:`~lazyrl.planning.shooting.shooting_action`); the greedy choice draws from a
+        fixed generator, so it is a function of the observation alone."""
+        p = self.planning
+        if p.act_by != "model" or self.model.n_updates_ < self.plan_after:
+            return super()._policy(obs, deterministic)
+        rng = np.random.default_rng(0) if deterministic else self._act_rng
+        choice = shooting_action(
+            self.model, self.memory, obs, self.action_low, self.action_high, self.gamma, rng,
+            horizon=p.act_horizon, samples=p.act_samples, iters=p.act_iters,
+            elites=p.act_elites, hold=p.act_hold, leaf=p.act_leaf, obs_box=self._obs_box)
+        if deterministic:
+            return np.clip(choice.action, self.action_low, self.action_high)
+        return self._explore(choice.action)
 
     def _act(self, obs: FloatArray) -> FloatArray:
         t0 = time.perf_counter()

@@ -53,6 +53,9 @@ __all__ = [
 PLANNERS = ("prioritized", "random", "lookahead")
 """The planners of paper §4: prioritized sweeping, Dyna-random and N-step lookahead."""
 
+ACT_BY = ("q", "model")
+"""How a model-based agent chooses its real action: greedily on Q̂, or through the model."""
+
 
 def _set(obj: Any, checked: Mapping[str, Any]) -> None:
     for name, value in checked.items():  # numpy scalars become Python numbers
@@ -189,21 +192,42 @@ class PlannerConfig:
     inserts_per_step: int | None = None
     """Most new instances one real step's simulated backups may store (``None``: no limit;
     each still needs no neighbour within ``min_distance · τ``)."""
+    act_by: str = "q"
+    """How the real action is chosen: ``"q"`` greedily on Q̂(s, ·) (paper §2), or
+    ``"model"`` by looking through the learned model (:mod:`lazyrl.planning.shooting`;
+    beyond the paper)."""
+    act_horizon: int = 25
+    """``act_by="model"``: steps per sampled action sequence."""
+    act_samples: int = 64
+    """``act_by="model"``: sequences sampled per CEM iteration."""
+    act_iters: int = 3
+    """``act_by="model"``: CEM iterations per action."""
+    act_elites: int = 8
+    """``act_by="model"``: the elite set CEM refits its Gaussian to."""
+    act_hold: int = 1
+    """``act_by="model"``: steps each sampled action is held within a sequence."""
+    act_leaf: str = "q"
+    """``act_by="model"``: a sequence's return ends with Q̂ at the cheap action (``"q"``) or
+    with nothing (``"none"``)."""
 
     def __post_init__(self) -> None:
         from lazyrl.planning.backup import NEXT_ACTIONS
         from lazyrl.planning.predecessors import PREDECESSOR_METHODS
         from lazyrl.planning.priority import MODEL_TERMS
+        from lazyrl.planning.shooting import LEAVES
 
         ints = {name: check_int(getattr(self, name), flat(name), low=low) for name, low in (
             ("batch_backups", 1), ("lookahead_depth", 1), ("n_random", 0),
             ("n_predecessors", 0), ("mcmc_chains", 1), ("mh_steps", 0),
-            ("queue_capacity", 1), ("plan_after", 0), ("verify", 1))}
+            ("queue_capacity", 1), ("plan_after", 0), ("verify", 1), ("act_horizon", 1),
+            ("act_samples", 1), ("act_iters", 1), ("act_elites", 1), ("act_hold", 1))}
         optional = {name: check_int(getattr(self, name), flat(name), low=0, allow_none=True)
                     for name in ("backups_per_step", "max_backups_per_step", "inserts_per_step")}
         _set(self, {
             **ints, **optional,
             "kind": check_choice(self.kind, "planner", PLANNERS),
+            "act_by": check_choice(self.act_by, "act_by", ACT_BY),
+            "act_leaf": check_choice(self.act_leaf, "act_leaf", LEAVES),
             "next_action": check_choice(self.next_action, "next_action", NEXT_ACTIONS),
             "model_term": check_choice(self.model_term, "model_term", MODEL_TERMS),
             "predecessors": check_choice(self.predecessors, "predecessors",
