@@ -161,3 +161,29 @@ def test_special_values_follow_numpy_bit_for_bit(expr):
     slot = program.add(expr)
     refs, got = _evaluate(program, program.dependencies([slot]), x)
     _assert_same(refs[-1], got[-1], exact=True)
+
+
+@pytest.mark.parametrize("expr", ["tan(x)", "exp(x) - tanh(y)", "log(abs(x) + 1e-3) * z",
+                                  "tan(x) / (1 - exp(-y))", "log(x)"])
+def test_loose_code_computes_the_loose_functions_close_to_numpy(expr):
+    """Loose code (for rollouts) runs tan, exp, log and tanh in the kernel: no foreign step,
+    values within rounding of numpy's (NaN where numpy gives NaN); the default code still
+    hands them to numpy."""
+    program = FeatureProgram(("x", "y", "z"))
+    slot = program.add(expr)
+    order = program.dependencies([slot])
+    comp = CompiledProgram(program)
+    loose, strict = comp.code(order, constants=True, loose=True), comp.code(order, True)
+    assert not loose.foreign and strict.foreign
+    x = np.random.default_rng(5).uniform(-2.0, 2.0, (50, 3))
+    ref = program.new_values()
+    for i in range(3):
+        ref[i] = x[:, i]
+    vals = comp.new_store(50)
+    with np.errstate(all="ignore"):
+        program.run(ref, order)
+        comp.run(loose, vals, x, np.empty((50, 0)))
+    want = np.broadcast_to(np.asarray(ref[slot], dtype=np.float64), (50,))
+    np.testing.assert_array_equal(np.isnan(want), np.isnan(vals[slot]))
+    ok = ~np.isnan(want)
+    np.testing.assert_allclose(vals[slot][ok], want[ok], rtol=1e-13, atol=1e-15)

@@ -45,11 +45,10 @@ def test_the_compiled_rollout_equals_the_loop_over_mean_next(env_id: str, boxed:
         assert np.all(got.final_obs >= box[0]) and np.all(got.final_obs <= box[1])
 
 
-def test_which_structures_run_compiled() -> None:
-    """tan (lane following's heading feature) is foreign to the interpreter: that structure
-    takes the loop, the others the kernel."""
-    native = {e: RolloutPlan(_fitted(e, 20)[0]).native for e in ENVS}
-    assert native == {**dict.fromkeys(ENVS, True), "lazyrl/LaneFollowing-v0": False}
+def test_every_shipped_structure_runs_compiled() -> None:
+    """Lane following's tan is compiled in the rollouts' loose code, so all five run in the
+    kernel."""
+    assert all(RolloutPlan(_fitted(e, 20)[0]).native for e in ENVS)
 
 
 def test_the_loop_is_the_dpn_step_by_step() -> None:

@@ -38,6 +38,7 @@ from lazyrl.types import FloatArray
 # opcodes of the interpreter; FOREIGN hands the instruction back to numpy
 FOREIGN, CONST, ADD, SUB, MUL, DIV, NEG, ABS, SQRT, SIN, COS, SQUARE, RECIP = range(13)
 LT, LE, GT, GE, EQ, NE, MIN, MAX = range(13, 21)
+TAN, EXP, LOG, TANH = range(21, 25)
 
 NATIVE: dict[Any, int] = {
     operator.add: ADD, operator.sub: SUB, operator.mul: MUL, operator.truediv: DIV,
@@ -47,6 +48,12 @@ NATIVE: dict[Any, int] = {
     FUNCTIONS["min"][0]: MIN, FUNCTIONS["max"][0]: MAX,
 }
 """Functions of the expression language the interpreter computes itself."""
+LOOSE: dict[Any, int] = {np.tan: TAN, np.exp: EXP, np.log: LOG, np.tanh: TANH}
+"""Functions it computes itself only in *loose* code (:meth:`CompiledProgram.code` with
+``loose=True``), whose results may differ from numpy's in the last bit: for queries that
+need not reproduce the model's own numbers bit for bit (the rollouts of
+:mod:`lazyrl.model.rollout`)."""
+_LOOSE_IDS = {id(fn): (fn, op) for fn, op in LOOSE.items()}
 _NATIVE_IDS = {id(fn): (fn, op) for fn, op in NATIVE.items()}
 _POWERS = {2.0: SQUARE, 0.5: SQRT, -1.0: RECIP}
 """``x ** c`` for the constants numpy's ``ndarray.__pow__`` computes another way."""
@@ -125,6 +132,18 @@ def exec_code(code: NDArray[np.int64], consts: FloatArray, vals: FloatArray, pc:
         elif op == RECIP:
             for i in range(n):
                 out[i] = 1.0 / x[i]
+        elif op == TAN:
+            for i in range(n):
+                out[i] = np.tan(x[i])
+        elif op == EXP:
+            for i in range(n):
+                out[i] = np.exp(x[i])
+        elif op == LOG:
+            for i in range(n):
+                out[i] = np.log(x[i])
+        elif op == TANH:
+            for i in range(n):
+                out[i] = np.tanh(x[i])
         elif op == LT:
             for i in range(n):
                 out[i] = 1.0 if x[i] < y[i] else 0.0
@@ -234,9 +253,10 @@ class CompiledProgram:
         self.consts = np.array([float(self.scalars[s]) for s in order], dtype=np.float64)
         self._const_rows: list[Row] = [(CONST, s, i, 0) for i, s in enumerate(order)]
 
-    def code(self, order: Sequence[int], constants: bool = False) -> Code:
+    def code(self, order: Sequence[int], constants: bool = False, loose: bool = False) -> Code:
         """Compile the instructions at ``order`` (evaluation order; folded ones are
-        skipped), after rows that write every constant when ``constants``."""
+        skipped), after rows that write every constant when ``constants``; with ``loose``,
+        :data:`LOOSE`'s functions are computed by the kernel too."""
         rows = list(self._const_rows) if constants else []
         foreign: dict[int, Foreign] = {}
         for slot in order:
@@ -244,6 +264,10 @@ class CompiledProgram:
                 continue
             fn, args = self._instr[slot]
             native = self._translate(slot, fn, args)
+            if native is None and loose:
+                entry = _LOOSE_IDS.get(id(fn))
+                if entry is not None and entry[0] is fn and len(args) == 1:
+                    native = [(entry[1], slot, args[0], args[0])]
             if native is None:
                 foreign[len(rows)] = (fn, tuple(self.scalars.get(a, a) for a in args),
                                       tuple(a not in self.scalars for a in args))
@@ -290,4 +314,4 @@ def _check_slot(slot: Any, lo: int, hi: int) -> None:
         raise ValueError(f"the feature program's slot {slot!r} is not in [{lo}, {hi})")
 
 
-__all__ = ["NATIVE", "Code", "CompiledProgram", "exec_code", "run_code"]
+__all__ = ["LOOSE", "NATIVE", "Code", "CompiledProgram", "exec_code", "run_code"]

@@ -1,4 +1,4 @@
-"""Mean rollouts of action sequences through the DPN, in one compiled call (docs/design.md §7).
+"""Mean rollouts of action sequences through the DPN, in one compiled call (docs/design.md §5.6).
 
 The model-predictive action choice (:mod:`lazyrl.planning.shooting`) scores a few hundred
 action sequences of tens of steps for every real action. Through :meth:`DPN.mean_next
@@ -10,15 +10,17 @@ logistic of a Bernoulli node, and the discounted, survival-weighted reward
 
 .. math:: G = \\sum_{t<H} \\gamma^t S_t \\hat r_t, \\qquad S_{t+1} = S_t (1 - \\hat p_t).
 
-It needs every feature of the structure to be native to the interpreter (no foreign
-instruction, :mod:`lazyrl.model.interpreter`); otherwise :func:`mean_rollout` runs the same
-loop over ``mean_next``, which is also the oracle of the tests. The two agree to rounding
-(the matrix products and the logistic are summed in another order).
+It runs the interpreter's *loose* code, in which ``tan exp log tanh`` are compiled too (their
+last bit may differ from numpy's); a structure with a feature still foreign to it (a general
+power, ``clip``, a Python callable) takes the same loop over ``mean_next``, which is also the
+oracle of the tests. The two agree to rounding (the matrix products and the logistic are
+summed in another order, and the loose functions may differ by an ulp).
 """
 
 from __future__ import annotations
 
 import math
+import weakref
 from typing import Any, NamedTuple
 
 import numba
@@ -113,9 +115,11 @@ class RolloutPlan:
 
     def __init__(self, model: Any) -> None:
         g = model._g
-        self.native = all(not code.foreign for code in g.level_codes)
-        self.codes = np.concatenate([code.rows for code in g.level_codes]).astype(np.int64)
-        self.code_off = np.cumsum([0] + [code.rows.shape[0] for code in g.level_codes])
+        codes = [g.compiled.code(order, constants=k == 0, loose=True)
+                 for k, order in enumerate(g.level_order)]
+        self.native = all(not code.foreign for code in codes)
+        self.codes = np.concatenate([code.rows for code in codes]).astype(np.int64)
+        self.code_off = np.cumsum([0] + [code.rows.shape[0] for code in codes])
         self.gath = np.concatenate(g.level_gather).astype(np.int64)
         self.gath_off = np.cumsum([0] + [len(x) for x in g.level_gather])
         self.node_slot = np.array([g.var_slot[n] for nodes in g.levels for n in nodes],
@@ -135,6 +139,10 @@ class RolloutPlan:
     def weights(model: Any) -> FloatArray:
         """The block coefficient matrices' rows, flat, in :attr:`w_off` order."""
         return np.concatenate([w.reshape(-1) for w in model._g.weights])
+
+
+_PLANS: weakref.WeakKeyDictionary[Any, RolloutPlan] = weakref.WeakKeyDictionary()
+"""Each compiled graph's plan (a loaded model's graph is a new object, with its own)."""
 
 
 def _looped(model: Any, obs: FloatArray, seqs: FloatArray, gamma: float,
@@ -186,7 +194,9 @@ def mean_rollout(model: Any, obs: FloatArray, seqs: FloatArray, gamma: float,
     obs = np.asarray(obs, dtype=np.float64).reshape(-1)
     seqs = np.ascontiguousarray(seqs, dtype=np.float64)
     if compiled and hasattr(model, "_g"):
-        plan = RolloutPlan(model)
+        plan = _PLANS.get(model._g)
+        if plan is None:
+            plan = _PLANS[model._g] = RolloutPlan(model)
         if plan.native:
             n = seqs.shape[0]
             ret, weight, state = np.empty(n), np.empty(n), np.empty((n, obs.size))

@@ -5,7 +5,7 @@ agent decides often (cart-pole every 0.02 s), one action changes Q̂ by far less
 noise, so the greedy search over actions picks noise. Looking through the learned model turns
 that action gap into the model's response: an action sequence held for a few tenths of a
 second moves the state far, and the model, whose coefficients it recovers almost exactly on
-these domains, predicts how far (``docs/design.md §7``).
+these domains, predicts how far (``docs/design.md §5.6``).
 
 :func:`shooting_action` chooses the first action of the best of sampled action sequences by
 the cross-entropy method (CEM; Rubinstein 1999, as in PETS, Chua et al. 2018). A sequence
