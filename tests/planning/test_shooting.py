@@ -13,7 +13,7 @@ import lazyrl  # noqa: F401  (registers the envs)
 from lazyrl import load_agent
 from lazyrl.agents import make_agent
 from lazyrl.model import MeanNext
-from lazyrl.planning.shooting import sequence_returns, shooting_action
+from lazyrl.planning.shooting import policy_prior, sequence_returns, shooting_action
 
 
 class DoubleIntegrator:
@@ -150,3 +150,25 @@ def test_an_agent_acting_by_the_model_checkpoints_and_continues(tmp_path: Path) 
     agent.learn(env_a, trials=1)
     back.learn(env_b, trials=1)
     assert agent.history_[-1]["return"] == back.history_[-1]["return"]
+
+
+def test_the_policy_prior_follows_the_cheap_action_through_the_model() -> None:
+    class Cheap(ConstantMemory):
+        def cheap_action(self, obs: Any) -> np.ndarray:  # push against the position
+            return -np.atleast_2d(obs)[:, :1] * 3.0
+
+    model, memory = DoubleIntegrator(), Cheap(0.0)
+    low, high = np.array([-1.0]), np.array([1.0])
+    plan = policy_prior(model, memory, np.array([0.2, 0.0]), low, high, blocks=4, hold=3)
+    s = np.array([0.2, 0.0])
+    for b in range(4):
+        a = np.clip(-3.0 * s[:1], low, high)
+        np.testing.assert_allclose(plan[b], a, rtol=1e-12)
+        for _ in range(3):
+            s = model.mean_next(s, a).next_obs[0]
+    # the search starts from it: with one iteration and no draws it returns the prior itself
+    res = shooting_action(model, memory, np.array([0.2, 0.0]), low, high, 0.9,
+                          np.random.default_rng(0), horizon=12, hold=3, samples=1, iters=1,
+                          elites=1, leaf="none", init=plan)
+    assert res.value >= sequence_returns(model, memory, np.array([0.2, 0.0]),
+                                         np.repeat(plan, 3, axis=0)[None], 0.9, "none")[0]

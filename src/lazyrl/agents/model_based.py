@@ -46,7 +46,7 @@ from lazyrl.planning.base import Budget, RealStep
 from lazyrl.planning.candidates import RandomCandidates
 from lazyrl.planning.planners import make_planner
 from lazyrl.planning.predecessors import Predecessors
-from lazyrl.planning.shooting import shooting_action
+from lazyrl.planning.shooting import policy_prior, shooting_action
 from lazyrl.types import FloatArray, Transition
 
 __all__ = ["ModelBasedAgent"]
@@ -190,10 +190,15 @@ class ModelBasedAgent(SarsaAgent):
         if p.act_by != "model" or self.model.n_updates_ < self.plan_after:
             return super()._policy(obs, deterministic)
         rng = np.random.default_rng(0) if deterministic else self._act_rng
+        init = None
+        if p.act_prior:
+            init = policy_prior(self.model, self.memory, obs, self.action_low, self.action_high,
+                                -(-p.act_horizon // p.act_hold), p.act_hold, self._obs_box)
         choice = shooting_action(
             self.model, self.memory, obs, self.action_low, self.action_high, self.gamma, rng,
             horizon=p.act_horizon, samples=p.act_samples, iters=p.act_iters,
-            elites=p.act_elites, hold=p.act_hold, leaf=p.act_leaf, obs_box=self._obs_box)
+            elites=p.act_elites, hold=p.act_hold, leaf=p.act_leaf, obs_box=self._obs_box,
+            init=init)
         if deterministic:
             return np.clip(choice.action, self.action_low, self.action_high)
         return self._explore(choice.action)

@@ -206,6 +206,9 @@ class PlannerConfig:
     """``act_by="model"``: the elite set CEM refits its Gaussian to."""
     act_hold: int = 1
     """``act_by="model"``: steps each sampled action is held within a sequence."""
+    act_prior: bool = False
+    """``act_by="model"``: CEM starts from the memory's own policy (the cheap action â,
+    rolled through the model) instead of the action box's middle."""
     act_leaf: str = "q"
     """``act_by="model"``: a sequence's return ends with Q̂ at the cheap action (``"q"``) or
     with nothing (``"none"``)."""
@@ -244,7 +247,7 @@ class PlannerConfig:
             "alpha": check_real(self.alpha, "plan_alpha", low=0.0, high=1.0, low_open=True,
                                 allow_none=True),
             **{name: check_bool(getattr(self, name), name)
-               for name in ("own_change", "pipeline", "fallback")}})
+               for name in ("own_change", "pipeline", "fallback", "act_prior")}})
         if self.backups_per_step is None and self.ms_per_step is None:
             raise ValueError("give backups_per_step or ms_per_step (or both): planning needs "
                              "a budget")

@@ -33,7 +33,7 @@ LEAVES = ("q", "none")
 """What the return of a sampled sequence adds after its last step: Q̂ at the cheap action, or
 nothing."""
 
-__all__ = ["LEAVES", "ShootingResult", "sequence_returns", "shooting_action"]
+__all__ = ["LEAVES", "ShootingResult", "policy_prior", "sequence_returns", "shooting_action"]
 
 
 class ShootingResult(NamedTuple):
@@ -86,6 +86,27 @@ def sequence_returns(model: Any, memory: Any, obs: FloatArray, seqs: FloatArray,
         ret = ret + out.weight * np.asarray(memory.predict(s, a_leaf), dtype=np.float64)
     out_ret: FloatArray = np.where(np.isfinite(ret), ret, -np.inf)
     return out_ret
+
+
+def policy_prior(model: Any, memory: Any, obs: FloatArray, low: FloatArray, high: FloatArray,
+                 blocks: int, hold: int,
+                 obs_box: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
+    """The plan ``(blocks, act_dim)`` of the memory's own policy: at each block's first state
+    the paper's cheap action â (clipped into the box), held for ``hold`` steps through the
+    model's means. CEM starts from it, so a sequence search is never worse, by the model,
+    than following Q̂."""
+    plan = np.empty((blocks, low.size))
+    s = np.asarray(obs, dtype=np.float64).reshape(-1)
+    for b in range(blocks):
+        plan[b] = np.clip(np.asarray(memory.cheap_action(s), dtype=np.float64).reshape(-1),
+                          low, high)
+        if b + 1 < blocks:
+            s = mean_rollout(model, s, np.broadcast_to(plan[b], (1, hold, low.size)),
+                             1.0, obs_box).final_obs[0]
+            if not np.all(np.isfinite(s)):
+                plan[b + 1:] = plan[b]
+                break
+    return plan
 
 
 def shooting_action(model: Any, memory: Any, obs: FloatArray, low: FloatArray,
