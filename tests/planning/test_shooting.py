@@ -172,3 +172,17 @@ def test_the_policy_prior_follows_the_cheap_action_through_the_model() -> None:
                           elites=1, leaf="none", init=plan)
     assert res.value >= sequence_returns(model, memory, np.array([0.2, 0.0]),
                                          np.repeat(plan, 3, axis=0)[None], 0.9, "none")[0]
+
+
+@pytest.mark.parametrize(("env_id", "steps"), [
+    ("lazyrl/CartPole-v0", (50, 5)),        # dt 0.02 s: 0.1 s blocks, a 1 s horizon
+    ("lazyrl/CartCentering-v0", (10, 1)),   # dt 0.5 s: one step per block
+    ("lazyrl/Tailgating-v0", (10, 1)),
+    ("Pendulum-v1", (20, 2)),               # dt 0.05 s
+])
+def test_the_sequence_length_follows_the_decision_step(env_id: str, steps: tuple) -> None:
+    agent = make_agent("ps-10", gym.make(env_id), act_by="model")
+    assert agent.act_steps == steps
+    assert make_agent("ps-10", gym.make(env_id), act_by="model", act_hold=3).act_steps == (30, 3)
+    assert make_agent("ps-10", gym.make(env_id), act_by="model",
+                      act_horizon=7).act_steps[0] == 7

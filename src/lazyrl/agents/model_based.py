@@ -49,7 +49,11 @@ from lazyrl.planning.predecessors import Predecessors
 from lazyrl.planning.shooting import policy_prior, shooting_action
 from lazyrl.types import FloatArray, Transition
 
-__all__ = ["ModelBasedAgent"]
+__all__ = ["ACT_BLOCK_S", "ModelBasedAgent"]
+
+ACT_BLOCK_S = 0.1
+"""About how long [s] each sampled action of ``act_by="model"`` is held when ``act_hold`` is
+not given (``docs/design.md §5.6``)."""
 
 
 class ModelBasedAgent(SarsaAgent):
@@ -89,6 +93,7 @@ class ModelBasedAgent(SarsaAgent):
     """The settings components it takes (:mod:`lazyrl.agents.settings`)."""
     TOP: ClassVar[tuple[str, ...]] = ("gamma", "obs_bounds")
     """Its own keywords."""
+    decision_dt: float | None = None  # what a checkpoint written before it was added reads
 
     def __init__(self, env: gym.Env, seed: int | None = None, *,
                  planning: PlannerConfig | dict[str, Any] | None = None,
@@ -117,6 +122,9 @@ class ModelBasedAgent(SarsaAgent):
                                     **self._planner_options(plan_rng))
         if p.act_by == "model":  # its own stream: the other streams draw as without it
             self._act_rng = np.random.default_rng(self._spare_stream.spawn(1)[0])
+        dt = getattr(env.unwrapped, "dt", None)
+        self.decision_dt = float(dt) if isinstance(dt, (int, float)) and dt > 0 else None
+        """The env's decision step [s] (its ``dt``), or ``None``."""
         self.n_backups_ = 0
         self._reset_model_counters()
 
@@ -181,6 +189,17 @@ class ModelBasedAgent(SarsaAgent):
         self.planner.plan(step, self.budget)
         self.n_backups_ += self.planner.stats.backups - before
 
+    @property
+    def act_steps(self) -> tuple[int, int]:
+        """``(horizon, hold)`` of ``act_by="model"``: the settings, or where they are
+        ``None`` the ones derived from the env's decision step (``docs/design.md §5.6``)."""
+        p = self.planning
+        hold = p.act_hold
+        if hold is None:
+            dt = self.decision_dt
+            hold = 1 if dt is None else max(1, round(ACT_BLOCK_S / dt))
+        return (10 * hold if p.act_horizon is None else p.act_horizon), hold
+
     def _policy(self, obs: FloatArray, deterministic: bool) -> FloatArray:
         """Greedy on Q̂ (paper §2), or with ``act_by="model"`` and a fitted model the first
         action of the best sampled action sequence through the model
@@ -190,15 +209,15 @@ class ModelBasedAgent(SarsaAgent):
         if p.act_by != "model" or self.model.n_updates_ < self.plan_after:
             return super()._policy(obs, deterministic)
         rng = np.random.default_rng(0) if deterministic else self._act_rng
+        horizon, hold = self.act_steps
         init = None
         if p.act_prior:
             init = policy_prior(self.model, self.memory, obs, self.action_low, self.action_high,
-                                -(-p.act_horizon // p.act_hold), p.act_hold, self._obs_box)
+                                -(-horizon // hold), hold, self._obs_box)
         choice = shooting_action(
             self.model, self.memory, obs, self.action_low, self.action_high, self.gamma, rng,
-            horizon=p.act_horizon, samples=p.act_samples, iters=p.act_iters,
-            elites=p.act_elites, hold=p.act_hold, leaf=p.act_leaf, obs_box=self._obs_box,
-            init=init)
+            horizon=horizon, samples=p.act_samples, iters=p.act_iters, elites=p.act_elites,
+            hold=hold, leaf=p.act_leaf, obs_box=self._obs_box, init=init)
         if deterministic:
             return np.clip(choice.action, self.action_low, self.action_high)
         return self._explore(choice.action)

@@ -196,16 +196,19 @@ class PlannerConfig:
     """How the real action is chosen: ``"q"`` greedily on Q̂(s, ·) (paper §2), or
     ``"model"`` by looking through the learned model (:mod:`lazyrl.planning.shooting`;
     beyond the paper)."""
-    act_horizon: int = 25
-    """``act_by="model"``: steps per sampled action sequence."""
+    act_horizon: int | None = None
+    """``act_by="model"``: steps per sampled action sequence (``None``: ``10 × act_hold``,
+    ten held actions)."""
     act_samples: int = 64
     """``act_by="model"``: sequences sampled per CEM iteration."""
     act_iters: int = 3
     """``act_by="model"``: CEM iterations per action."""
     act_elites: int = 8
     """``act_by="model"``: the elite set CEM refits its Gaussian to."""
-    act_hold: int = 1
-    """``act_by="model"``: steps each sampled action is held within a sequence."""
+    act_hold: int | None = None
+    """``act_by="model"``: steps each sampled action is held within a sequence (``None``:
+    about 0.1 s of the env's decision step ``dt``, at least 1; 1 for an env without
+    ``dt``)."""
     act_prior: bool = False
     """``act_by="model"``: CEM starts from the memory's own policy (the cheap action â,
     rolled through the model) instead of the action box's middle."""
@@ -222,10 +225,12 @@ class PlannerConfig:
         ints = {name: check_int(getattr(self, name), flat(name), low=low) for name, low in (
             ("batch_backups", 1), ("lookahead_depth", 1), ("n_random", 0),
             ("n_predecessors", 0), ("mcmc_chains", 1), ("mh_steps", 0),
-            ("queue_capacity", 1), ("plan_after", 0), ("verify", 1), ("act_horizon", 1),
-            ("act_samples", 1), ("act_iters", 1), ("act_elites", 1), ("act_hold", 1))}
+            ("queue_capacity", 1), ("plan_after", 0), ("verify", 1), ("act_samples", 1),
+            ("act_iters", 1), ("act_elites", 1))}
         optional = {name: check_int(getattr(self, name), flat(name), low=0, allow_none=True)
                     for name in ("backups_per_step", "max_backups_per_step", "inserts_per_step")}
+        optional.update({name: check_int(getattr(self, name), name, low=1, allow_none=True)
+                         for name in ("act_horizon", "act_hold")})
         _set(self, {
             **ints, **optional,
             "kind": check_choice(self.kind, "planner", PLANNERS),
