@@ -114,8 +114,16 @@ def _register_learners() -> None:
                    defaults={"planner": "prioritized", **PAPER}, fixed=("planner",))
 
 
+def _register_peers() -> None:
+    register_agent("sac", "lazyrl.agents.peers:make_sac",
+                   "Stable-Baselines3 SAC with SB3's defaults, for comparisons (bench extra)")
+    register_agent("td3", "lazyrl.agents.peers:make_td3",
+                   "Stable-Baselines3 TD3 with SB3's defaults, for comparisons (bench extra)")
+
+
 def register_builtins() -> None:
     """Register lazyrl's agents and presets (done once, when :mod:`lazyrl.agents` is
     imported)."""
     _register_references()
     _register_learners()
+    _register_peers()
