@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
 
 import gymnasium as gym
@@ -23,8 +24,9 @@ from lazyrl.agents import list_agents, make_agent
 
 CC_A = "lazyrl/CartCenteringSmall-v0"
 LEARNERS = ["kr-q", "lwr-q", "nn-q", "ps", "dyna", "lookahead"]
+PEERS = ("sac", "td3")  # the bench extra's; tested here only where it is installed
 BUILT_IN = [a for a in list_agents() if not a.startswith("test-") and a not in ("idm",
-                                                                                 "time-gap")]
+            "time-gap") and (a not in PEERS or importlib.util.find_spec("stable_baselines3"))]
 BOUNDS = ([-1.0, -1.0], [1.0, 1.0])
 
 

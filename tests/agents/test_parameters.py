@@ -35,6 +35,8 @@ VALID_FOR_NONE_DEFAULT: dict[str, Any] = {
     "max_backups_per_step": 200,  # at least the plain names' 100 backups per step
     "plan_alpha": 0.5,
     "plan_inserts_per_step": 1,
+    "act_horizon": 20,
+    "act_hold": 2,
     "v0": 30.0,
     "s0": 2.0,
 }
