@@ -46,9 +46,14 @@ def _field_default(component: str, field: str) -> object:
 def test_registered_agents_preset_the_planner(env: gym.Env, name: str, planner: str) -> None:
     agent = make_agent(name, env, seed=0)
     assert isinstance(agent, ModelBasedAgent) and agent.planner_name == planner
-    # the plain names come with the large growing budget (presets.DEFAULTS), not the class's 10
-    assert agent.budget.backups == 100 and agent.planning.max_backups_per_step == 400
-    assert agent.planning.next_action == "best-of"
+    # the plain names' presets (presets.DEFAULTS): ps acts through its model with 10
+    # backups in one round; dyna and lookahead take the large growing budget and best-of
+    if name == "ps":
+        assert agent.planning.act_by == "model" and agent.budget.backups == 10
+        assert agent.planning.batch_backups == 10
+    else:
+        assert agent.budget.backups == 100 and agent.planning.max_backups_per_step == 400
+        assert agent.planning.next_action == "best-of" and agent.planning.act_by == "q"
     with pytest.raises(ValueError, match="planner"):
         make_agent(name, env, seed=0, planner="random")
     with pytest.raises(ValueError, match="no parameter"):
@@ -272,9 +277,9 @@ def test_ps_learns_cart_centering_in_fewer_trials_than_kr_q() -> None:
 
 @pytest.mark.slow
 def test_ps_with_its_defaults_scores_0_9_within_two_trials() -> None:
-    """``make_agent("ps", env)`` as it comes, on CC-B: 100 backups per real step growing to
-    400 while values change by 0.1, rounds of 20, the best-of next action, the averager, no
-    random fallback (median over three seeds). With the class's own settings (10 backups,
-    one at a time) it did not reach 0.9 within 40 trials on seeds 0 and 2."""
+    """``make_agent("ps", env)`` as it comes, on CC-B: 10 backups per real step in one round,
+    acting through the model (median over three seeds). With the class's own settings (10
+    backups one at a time, greedy on Q̂) it did not reach 0.9 within 40 trials on seeds 0
+    and 2."""
     ps = [_trials_to("ps", s, 6) for s in range(3)]
     assert np.median(ps) <= 2, ps

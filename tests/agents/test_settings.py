@@ -48,7 +48,8 @@ def test_flat_nested_and_dataclass_settings_give_the_same_agent() -> None:
     ps = nest(DEFAULTS["ps"], ModelBasedAgent.COMPONENTS)  # what the name "ps" applies
     direct = ModelBasedAgent(env, 1, planning=PlannerConfig(**{**ps["planning"],
                                                                 "backups_per_step": 4}),
-                             memory=dataclasses.replace(LEARNER_MEMORY, tau=0.2, **ps["memory"]),
+                             memory=dataclasses.replace(LEARNER_MEMORY, tau=0.2,
+                                                        **ps.get("memory", {})),
                              exploration=ExplorationConfig(scale=0.3))
     for agent in (flat, nested, direct):
         assert agent.planning.backups_per_step == 4 and agent.budget.backups == 4

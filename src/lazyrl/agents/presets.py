@@ -14,8 +14,8 @@ from typing import Any
 
 from lazyrl.agents.registry import register_agent
 
-__all__ = ["DEFAULTS", "EQUAL_BACKUPS", "EQUAL_TIME", "LARGE_BUDGET", "PAPER", "PS_LARGE",
-           "register_builtins"]
+__all__ = ["ACT_BY_MODEL", "DEFAULTS", "EQUAL_BACKUPS", "EQUAL_TIME", "LARGE_BUDGET", "PAPER",
+           "PS_LARGE", "register_builtins"]
 
 _INSTANCE = "lazyrl.agents.instance_sarsa:InstanceSarsa"
 _MODEL_BASED = "lazyrl.agents.model_based:ModelBasedAgent"
@@ -50,17 +50,29 @@ MCMC (random-walk Metropolis) predecessors, the neighbour-weighted next action �
 highest-priority candidate backed up one at a time and nothing when the queue is empty — with
 lazyrl's defaults where the paper gives none."""
 
+ACT_BY_MODEL: dict[str, Any] = {**EQUAL_BACKUPS, "act_by": "model"}
+"""``ps``: 10 backups per real step in one round, and the real action chosen through the
+learned model (``act_by="model"``, ``docs/design.md §5.6``)."""
+
 DEFAULTS: dict[str, dict[str, Any]] = {
-    "ps": PS_LARGE,
+    "ps": ACT_BY_MODEL,
     "dyna": LARGE_BUDGET,
     "lookahead": {**LARGE_BUDGET, "batch_update": "sum"},
 }
 """What the plain names ``ps``, ``dyna`` and ``lookahead`` apply on top of the class's
 defaults: the best all-round settings measured (``docs/results/README.md``, "The plain
-names' defaults"). ``ps`` is ``ps-100`` and ``dyna`` is ``dyna-100``: on CC-B (Figure 3, 10
-seeds × 100 trials) both reached a 0.9 greedy score in a median 2 trials and ended at
-0.98–0.99, where the class's 10 backups one at a time did not reach 0.9 within 40 trials on
-two of three seeds; on LaneFollowing-v0 (2 seeds × 6 trials) ``ps-100`` ended at 0.95 and
+names' defaults"). ``ps`` acts through its model with Figure 3's equal budget
+(:data:`ACT_BY_MODEL`): in ``docs/results/mpc-lever/`` (3 seeds × 10 trials, 25 on
+Pendulum-v1) it beat ``ps-10`` acting on Q̂ on all five envs — failures 1/30 against 5/30
+on CC-B, 3/30 against 30/30 on cart-pole, 1/30 against 15/30 on tailgating, 0/30 against
+25/30 on lane following; final greedy scores 0.98, 0.95–0.96, 1.00, 0.99 against
+0.72–0.89, ≤ 0, 0.04–0.23, 0.23–0.71; Pendulum-v1's greedy return −189 against −1,205 —
+and the old default (``ps-100``) on CC-B: a 0.9 score after a median 1 trial over 10 seeds
+against 11, 2, 2 trials on seeds 0–2; at 7–15 ms per real step. ``dyna`` is ``dyna-100``
+(acting through the model not yet measured for it): on CC-B (Figure 3, 10 seeds × 100
+trials) it and ``ps-100`` reached a 0.9 greedy score in a median 2 trials and
+ended at 0.98–0.99, where the class's 10 backups one at a time did not reach 0.9 within 40
+trials on two of three seeds; on LaneFollowing-v0 (2 seeds × 6 trials) ``ps-100`` ended at 0.95 and
 0.55 where 10 or 30 backups per step ended at ≤ 0.23; on CartPole-v0 (6 trials) and
 Tailgating-v0 (3 trials) no candidate learned, so those runs chose nothing. ``lookahead``
 takes the same budget with the paper's combination rule: on CC-B (3 seeds × 30 trials,

@@ -29,13 +29,13 @@ SCORE_TARGET = 0.9
 """The normalized greedy score that counts as learned."""
 PENDULUM_TARGET = -200.0
 """Pendulum-v1's target, a mean greedy return (no reference controller to score against)."""
-LAZYRL = "ps-mpc"
-"""The label of lazyrl's agent: ``ps`` acting through its model (``act_by="model"``)."""
+LAZYRL = "ps"
+"""The label of lazyrl's agent: ``ps`` with its defaults (acting through its model)."""
 PEERS = ("sac", "td3")
 
 
 def config() -> cfg.ExperimentConfig:
-    """Five seeds of ``ps`` acting through the model, SAC and TD3 on six envs."""
+    """Five seeds of ``ps`` (its defaults), SAC and TD3 on six envs."""
     lqr, idm = cfg.ReferenceConfig("lqr"), cfg.ReferenceConfig("idm")
     cc_starts = tuple((p, 0.0) for p in (1.5, -1.5, 1.0, -1.0, 0.5, -0.5))
     envs = (
@@ -51,7 +51,7 @@ def config() -> cfg.ExperimentConfig:
                       evaluation=cfg.EvalConfig(seeds=tuple(range(1000, 1010)))),
     )
     agents = (
-        cfg.AgentConfig(LAZYRL, "ps", params={"act_by": "model"}),
+        cfg.AgentConfig(LAZYRL, "ps"),
         cfg.AgentConfig("sac", "sac"),
         cfg.AgentConfig("td3", "td3"),
     )
