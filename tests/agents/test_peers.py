@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import builtins
 from pathlib import Path
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -14,15 +12,8 @@ import lazyrl  # noqa: F401  (registers the envs)
 from lazyrl.agents import make_agent
 
 
-def test_without_the_bench_extra_making_one_says_what_to_install(monkeypatch) -> None:
-    real_import = builtins.__import__
-
-    def no_sb3(name: str, *args: Any, **kw: Any) -> Any:
-        if name.startswith("stable_baselines3"):
-            raise ImportError("No module named 'stable_baselines3'")
-        return real_import(name, *args, **kw)
-
-    monkeypatch.setattr(builtins, "__import__", no_sb3)
+@pytest.mark.usefixtures("without_bench_extra")
+def test_without_the_bench_extra_making_one_says_what_to_install() -> None:
     with pytest.raises(ImportError, match=r"bench extra: pip install \"lazyrl\[bench\]\""):
         make_agent("sac", gym.make("lazyrl/CartCentering-v0"), seed=0)
 

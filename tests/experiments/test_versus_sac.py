@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import builtins
 from typing import Any
 
 import numpy as np
@@ -38,15 +37,8 @@ def test_the_config_names_lazyrl_sac_and_td3_on_six_envs() -> None:
     assert len(cfg.envs) == 6 and cfg.eval_every == 1
 
 
-def test_without_the_bench_extra_the_preflight_says_what_to_install(monkeypatch) -> None:
-    real_import = builtins.__import__
-
-    def no_sb3(name: str, *args: Any, **kw: Any) -> Any:
-        if name.startswith("stable_baselines3"):
-            raise ImportError("No module named 'stable_baselines3'")
-        return real_import(name, *args, **kw)
-
-    monkeypatch.setattr(builtins, "__import__", no_sb3)
+@pytest.mark.usefixtures("without_bench_extra")
+def test_without_the_bench_extra_the_preflight_says_what_to_install() -> None:
     cfg = get_experiment("versus-sac")
     import gymnasium as gym
 
