@@ -369,5 +369,7 @@ register_experiment("fig3-prioritized-sweeping", "lazyrl.experiments.figure3:con
                     analysis="lazyrl.experiments.figure3:analyze")
 register_experiment("domains", "lazyrl.experiments.figure3:domains_config", paper=True,
                     analysis="lazyrl.experiments.figure3:analyze_domains")
+register_experiment("generic-pendulum", "lazyrl.experiments.generic:config",
+                    analysis="lazyrl.experiments.generic:analyze")
 register_experiment("versus-sac", "lazyrl.experiments.versus_sac:config",
                     analysis="lazyrl.experiments.versus_sac:analyze")
