@@ -35,6 +35,16 @@ def test_numpy_rounds_switches_the_compiled_round_off_and_back(monkeypatch):
     assert calls == [1]
 
 
+def test_looped_rollouts_switch_the_action_choice_to_the_loop_and_back():
+    from lazyrl.model.rollout import mean_rollout
+    from lazyrl.planning import shooting
+
+    with summary.looped_rollouts():
+        assert shooting.mean_rollout is not mean_rollout
+        assert shooting.mean_rollout.keywords == {"compiled": False}
+    assert shooting.mean_rollout is mean_rollout
+
+
 def test_a_row_reports_the_ratio_and_whether_the_target_is_met():
     slow = summary._row("step", 5000.0, 250.0, "µs", 100.0)
     assert slow["x"] == 20.0 and slow["met"] is False and slow["numpy"] == 5000
@@ -47,7 +57,7 @@ def test_a_row_reports_the_ratio_and_whether_the_target_is_met():
 @pytest.mark.slow
 def test_a_small_summary_runs_every_figure_in_a_narrow_table(tmp_path, monkeypatch):
     small = {"learned": 300, "uniform": 3_000, "planning": 600, "planning_trials": 1,
-             "cartpole_trials": 2}
+             "cartpole_trials": 2, "act_trials": 2}
     monkeypatch.setattr(summary, "QUICK_SIZES", small)
     out = io.StringIO()
     path = run_benchmark("summary", out=tmp_path / "s.json", quick=True, stream=out)
@@ -56,5 +66,6 @@ def test_a_small_summary_runs_every_figure_in_a_narrow_table(tmp_path, monkeypat
     table = text.split("note:")[0].splitlines()
     assert max(len(line) for line in table) <= 100
     for figure in ("kr-q step, learned CC", "dyna-10 step", "ps-10 backups/s",
-                   "ps-100 step", "CartPole-v0", "DPN partial_fit", "peak RSS"):
+                   "ps-100 step", "CartPole-v0", "act_by=model", "DPN partial_fit",
+                   "peak RSS"):
         assert figure in text

@@ -12,6 +12,8 @@ The numpy paths are:
   ``update_batch`` as separate batched numpy calls over the same compiled index;
 * the DPN update: the same transitions through the model's general numpy path, as batches
   of one (:mod:`lazyrl.bench.model`, which also times hand-written normal equations).
+* acting through the model (``ps``'s ``act_by="model"``): its rollouts by the loop over
+  the model's ``mean_next`` (:func:`looped_rollouts`) instead of the compiled rollout.
 
 The peak RSS of ``lazyrl bench memory`` is measured on a child process. ``lazyrl
 reproduce --quick`` is not run here (it takes minutes); docs/performance.md gives its wall
@@ -21,6 +23,7 @@ time.
 from __future__ import annotations
 
 import contextlib
+import functools
 import resource
 import subprocess
 import sys
@@ -46,10 +49,10 @@ TARGETS = {
 """The targets of the figures (µs, backups per second, or MB for the RSS)."""
 
 SIZES = {"learned": 10_000, "uniform": 1_000_000, "planning": 10_000, "planning_trials": 8,
-         "cartpole_trials": 10}
+         "cartpole_trials": 10, "act_trials": 4}
 """The full summary's memory sizes and trial counts."""
 QUICK_SIZES = {"learned": 2_000, "uniform": 100_000, "planning": 2_000, "planning_trials": 3,
-               "cartpole_trials": 4}
+               "cartpole_trials": 4, "act_trials": 2}
 """``--quick``'s."""
 
 
@@ -122,12 +125,26 @@ def _planning_rows(sizes: dict[str, int]) -> list[dict[str, Any]]:
     return rows
 
 
-def _cartpole_step(trials: int) -> float:
-    """µs per real step of dyna-10 learning CartPole-v0 (seed 0), trials 2 on."""
+@contextlib.contextmanager
+def looped_rollouts() -> Iterator[None]:
+    """The model-predictive action choice's rollouts by the loop over ``mean_next``
+    instead of the compiled rollout while inside."""
+    from lazyrl.model.rollout import mean_rollout
+    from lazyrl.planning import shooting
+
+    shooting.mean_rollout = functools.partial(mean_rollout, compiled=False)
+    try:
+        yield
+    finally:
+        shooting.mean_rollout = mean_rollout
+
+
+def _cartpole_step(trials: int, name: str = "dyna-10") -> float:
+    """µs per real step of ``name`` learning CartPole-v0 (seed 0), trials 2 on."""
     from lazyrl import make_agent
 
     env = gym.make("lazyrl/CartPole-v0")
-    agent: Any = make_agent("dyna-10", env, seed=0)
+    agent: Any = make_agent(name, env, seed=0)
     agent.learn(env, trials=trials)
     hist = agent.history_[1:]  # the first trial also compiles the kernels
     return 1e6 * sum(r["wall_s"] for r in hist) / sum(r["length"] for r in hist)
@@ -163,6 +180,11 @@ def run(quick: bool = False) -> dict[str, Any]:
         slow = _cartpole_step(trials)
     rows.append(_row("dyna-10 step, CartPole-v0", slow, _cartpole_step(trials), "µs",
                      TARGETS["dyna-10 on CartPole-v0"]))
+    act_trials = sizes["act_trials"]
+    with looped_rollouts():
+        slow = _cartpole_step(act_trials, "ps")
+    rows.append(_row("ps step (act_by=model), CartPole-v0", slow,
+                     _cartpole_step(act_trials, "ps"), "µs", None))
     rows.append(_model_row(quick))
     rss = _memory_rss(quick)
     rows.append(_row(f"bench memory{' --quick' if quick else ''} peak RSS", None, rss, "MB",
@@ -174,6 +196,8 @@ def run(quick: bool = False) -> dict[str, Any]:
         "(seed 0); uniform: 3-D psi in the unit box, target <= 2 x the 10k step",
         "planning rows: CC-B with a memory pre-filled uniformly and a fitted model "
         "(lazyrl bench planning); CartPole-v0: dyna-10 learning from scratch, trials 2 on",
+        "ps (act_by=model): learning CartPole-v0 from scratch, trials 2 on; numpy = its "
+        "rollouts by the loop over the model's mean_next",
         "not measured here: lazyrl reproduce --quick (docs/performance.md)",
         f"whole summary: {time.perf_counter() - t0:.0f} s",
     ]
