@@ -79,3 +79,18 @@ def test_normalized_score():
     assert np.isnan(normalized_score([1.0, 2.0], 3.0, 3.0)).all()
     # a reward domain (higher is better) and one above the reference
     assert normalized_score(300.0, 100.0, 200.0) == pytest.approx(2.0)
+
+
+def test_evaluate_episodes_tell_failures_from_the_time_limit():
+    import lazyrl  # noqa: F401  (registers the lazyrl/ envs)
+    from lazyrl.experiments.evaluation import evaluate_episodes
+
+    env = gym.make("lazyrl/CartPole-v0")
+    starts = [(0.0, 0.0, 0.1, 0.0), (0.0, 0.0, -0.05, 0.0)]
+    lqr = evaluate_episodes(make_agent("lqr", env, seed=0), env, starts=starts)
+    zero = evaluate_episodes(ZeroPolicy(env.action_space), env, starts=starts)
+    limit = env.spec.max_episode_steps
+    # LQR balances to the time limit; with no force the pole falls (terminated) early
+    assert [(e.length, e.terminated) for e in lqr] == [(limit, False)] * 2
+    assert all(e.terminated and e.length < limit for e in zero)
+    assert [e.ret for e in lqr] == evaluate(make_agent("lqr", env, seed=0), env, starts=starts)

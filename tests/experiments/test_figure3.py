@@ -137,3 +137,52 @@ def test_crash_claim_tests_the_seeds_not_the_pooled_rate():
     same = crash_claim(rows, "E")
     assert same["holds"] is False and "p = 1" in same["measured"]
     assert crash_claim(_crash_rows({"ps": [0.1]}), "E") is None  # kr-q missing
+
+
+def _balance_rows(seed_evals: dict[int, list[int]], fails: dict[int, int],
+                  scores: dict[int, float], every: int = 10) -> list[dict]:
+    """Cart-pole rows of agent ps: per seed, an evaluation every ``every`` trials with
+    ``seed_evals[seed]`` failed episodes in turn, ``fails[seed]`` failures while learning
+    (the first trials), and the last evaluation's score."""
+    rows = []
+    for seed, evals in seed_evals.items():
+        last = every * len(evals)
+        for t in range(1, last + 1):
+            row = {"env": "CartPole-v0", "agent": "ps", "seed": seed, "trial": t,
+                   "failure": int(t <= fails[seed]), "eval_return": None,
+                   "eval_score": None, "eval_failures": None}
+            if t % every == 0:
+                row.update(eval_return=-1.0, eval_failures=evals[t // every - 1],
+                           eval_score=scores[seed] if t == last else 0.5)
+            rows.append(row)
+    return rows
+
+
+def test_balance_claims_need_every_seed_balanced_by_trial_10_and_kept():
+    from lazyrl.experiments.figure3_analysis import balance_claims, balanced_from
+
+    rows = _balance_rows({0: [0, 0, 0], 1: [2, 0, 0], 2: [0, 0, 0]},
+                         fails={0: 1, 1: 10, 2: 3}, scores={0: 0.95, 1: 0.93, 2: 0.80})
+    per_seed = {s: [r for r in rows if r["seed"] == s] for s in (0, 1, 2)}
+    assert [balanced_from(per_seed[s]) for s in (0, 1, 2)] == [10, 20, 10]
+    balance, failures, score = balance_claims(rows)
+    # seed 1 first balanced at trial 20: the claim fails
+    assert balance["holds"] is False and "10, 20, 10 (3 seeds)" in balance["measured"]
+    assert failures["holds"] is True and failures["measured"].endswith("1, 10, 3")
+    assert score["holds"] is True and "median 0.93" in score["measured"]
+
+    # balanced by trial 10 everywhere, but a later evaluation fails: not kept
+    rows = _balance_rows({0: [0, 1, 0], 1: [0, 0, 0]}, fails={0: 0, 1: 11},
+                         scores={0: 0.5, 1: 0.6})
+    balance, failures, score = balance_claims(rows)
+    assert balance["holds"] is False and "30, 10" in balance["measured"]
+    assert failures["holds"] is False and score["holds"] is False
+    # the last evaluation failing: never balanced
+    rows = _balance_rows({0: [0, 0, 1]}, fails={0: 0}, scores={0: 0.9})
+    assert "never" in balance_claims(rows)[0]["measured"]
+
+    # a run from before eval_failures was recorded: untested, not failed
+    for r in rows:
+        r["eval_failures"] = None
+    assert balance_claims(rows)[0]["holds"] is None
+    assert balance_claims(rows, agent="kr-q") == []

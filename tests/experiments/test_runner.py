@@ -70,6 +70,7 @@ def test_run_folder_holds_every_file_and_column(tmp_path):
         "first_obs",
         "eval_return",
         "eval_score",
+        "eval_failures",
     ]
     assert len(rows) == 2 * 2 * 3
     assert [(r["agent"], r["seed"], r["trial"]) for r in rows[:4]] == [
@@ -85,6 +86,8 @@ def test_run_folder_holds_every_file_and_column(tmp_path):
     # evaluation after trials 2 and 3 (every 2, and after the last)
     assert [r["trial"] for r in rows if r["eval_return"] is not None][:2] == [2, 3]
     assert all((r["eval_score"] is None) == (r["eval_return"] is None) for r in rows)
+    assert all((r["eval_failures"] is None) == (r["eval_return"] is None) for r in rows)
+    assert all(r["eval_failures"] in (0, 1, 2) for r in rows if r["eval_return"] is not None)
 
     summary = json.loads((run / "summary.json").read_text())
     env = summary["envs"]["Drift-v0"]

@@ -13,6 +13,7 @@ makes the domains comparable.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import gymnasium as gym
@@ -78,6 +79,17 @@ def _episodes(
     return [(int(s), None) for s in seeds]
 
 
+@dataclass(frozen=True)
+class Episode:
+    """What one greedy episode gave: its undiscounted return, its length, and whether it
+    ended by the env's ``terminated`` (a failure in every lazyrl domain, docs/domains.md
+    §7.1) rather than by its time limit."""
+
+    ret: float
+    length: int
+    terminated: bool
+
+
 def run_episode(
     policy: Policy,
     env: gym.Env[Any, Any],
@@ -93,13 +105,30 @@ def run_episode(
         If the episode neither terminates nor truncates within ``max_steps`` (an env
         without a time limit).
     """
+    return run_greedy_episode(policy, env, seed, options, max_steps).ret
+
+
+def run_greedy_episode(
+    policy: Policy,
+    env: gym.Env[Any, Any],
+    seed: int | None = None,
+    options: dict[str, Any] | None = None,
+    max_steps: int = 100_000,
+) -> Episode:
+    """:func:`run_episode`, returning the episode's length and how it ended as well.
+
+    Raises
+    ------
+    RuntimeError
+        As :func:`run_episode`.
+    """
     obs, _ = env.reset(seed=seed, options=options)
     total = 0.0
-    for _ in range(max_steps):
+    for n in range(1, max_steps + 1):
         obs, reward, terminated, truncated, _ = env.step(policy.predict(obs, deterministic=True))
         total += float(reward)
         if terminated or truncated:
-            return total
+            return Episode(total, n, bool(terminated))
     raise RuntimeError(
         f"an evaluation episode ran {max_steps} steps without ending; "
         "give the env a time limit (max_episode_steps)"
@@ -138,11 +167,22 @@ def evaluate(
     If the agent has a ``numpy.random.Generator`` in ``rng`` (every ``BaseAgent``), its
     state is restored afterwards: evaluating does not change what the agent does next.
     """
+    return [e.ret for e in evaluate_episodes(agent, env, starts=starts, seeds=seeds)]
+
+
+def evaluate_episodes(
+    agent: Policy,
+    env: gym.Env[Any, Any],
+    starts: Sequence[ArrayLike] | None = None,
+    seeds: Sequence[int] | None = None,
+) -> list[Episode]:
+    """:func:`evaluate`, returning each episode's :class:`Episode` (its return, length and
+    whether it failed) instead of its return alone."""
     episodes = _episodes(starts, seeds)
     rng = getattr(agent, "rng", None)
     saved = rng.bit_generator.state if isinstance(rng, np.random.Generator) else None
     try:
-        return [run_episode(agent, env, seed, options) for seed, options in episodes]
+        return [run_greedy_episode(agent, env, seed, options) for seed, options in episodes]
     finally:
         if saved is not None:
             assert isinstance(rng, np.random.Generator)

@@ -6,8 +6,9 @@ ten runs; the claim is that PS is above. This experiment adds the controls a dem
 reader asks for (docs/design.md §6.10): Dyna-random
 and lookahead at the same number of backups, PS and Dyna at the same wall time per real
 step, and a larger budget (``ps-100``) for the sample-efficiency target beyond the paper
-(normalized score 0.9 within 2 trials). ``domains`` runs the same agents on cart-pole,
-lane following and tailgating with their expert structures.
+(normalized score 0.9 within 2 trials). ``domains`` runs kr-q, the same three planners
+and ``ps`` with its defaults (acting through its model) on cart-pole, lane following and
+tailgating with their expert structures.
 
 This module defines the two experiments; their analyses, which read only the run
 folder's files, are in :mod:`lazyrl.experiments.figure3_analysis` (importable from here).
@@ -94,7 +95,8 @@ def config() -> cfg.ExperimentConfig:
 
 
 def domains_config() -> cfg.ExperimentConfig:
-    """The same agents on cart-pole (100 trials), lane following (50) and tailgating (30)."""
+    """kr-q, ``ps`` (its defaults), ``ps-10``, ``dyna-10`` and ``lookahead-10`` on cart-pole
+    (100 trials), lane following (50) and tailgating (30)."""
     envs = (
         cfg.EnvConfig(
             "lazyrl/CartPole-v0",
@@ -118,14 +120,22 @@ def domains_config() -> cfg.ExperimentConfig:
     return cfg.ExperimentConfig(
         name="domains",
         description=(
-            "The Figure 3 agents (kr-q, ps, dyna, lookahead; 10 backups per real step) on "
-            "cart-pole, lane following and tailgating with their expert DPN structures "
-            "(docs/domains.md §3.4, §4.6, §5.6): learning curves, failures during learning, and "
-            "the final greedy return against the reference controller (LQR, LQR with "
-            "curvature feed-forward, IDM)."
+            "kr-q, ps with its defaults (10 backups per real step, acting through its "
+            "learned model), and the Figure 3 planners greedy on Q (ps-10, dyna, lookahead; "
+            "10 backups per real step) on cart-pole, lane following and tailgating with "
+            "their expert DPN structures (docs/domains.md §3.4, §4.6, §5.6): learning "
+            "curves, failures during learning, failed greedy episodes, and the final greedy "
+            "return against the reference controller (LQR, LQR with curvature "
+            "feed-forward, IDM)."
         ),
         envs=envs,
-        agents=_planners(),
+        agents=(
+            cfg.AgentConfig("kr-q", "kr-q"),
+            cfg.AgentConfig("ps", "ps"),
+            cfg.AgentConfig("ps-10", "ps-10"),
+            cfg.AgentConfig("dyna", "dyna-10"),
+            cfg.AgentConfig("lookahead", "lookahead-10"),
+        ),
         trials=100,
         seeds=10,
         eval_every=10,

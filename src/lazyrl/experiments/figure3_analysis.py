@@ -4,8 +4,11 @@ Figure 3's claims (:func:`analyze_cart_centering`): PS learns faster than model-
 instance-based Q-learning (paper §5) and beats Dyna-random at equal backups, at equal wall
 time and with a larger budget, measured as the mean reward over the first 20 trials and
 the trials until the normalized greedy score first reaches 0.9; and the large budget's
-targets beyond the paper. The other domains' claim (:func:`analyze_domains`): PS crashes
-less while learning (paper §1), tested over seeds. The experiments themselves, and the
+targets beyond the paper. The other domains' claims (:func:`analyze_domains`): PS crashes
+less while learning (paper §1), tested over seeds, for ``ps`` acting through its model and
+for the paper's ``ps-10``; and cart-pole's targets beyond the paper (:func:`balance_claims`):
+balanced from every greedy start by trial 10 and kept, at most 10 failures per run, a final
+score of at least 0.9. The experiments themselves, and the
 labels these functions are given, are in :mod:`lazyrl.experiments.figure3`.
 """
 
@@ -28,6 +31,9 @@ CRASH_ALPHA = 0.05
 """Level of the one-sided test behind "PS crashes less" (per-seed failure rates)."""
 CRASH_MIN_SEEDS = 3
 """Fewer seeds than this per agent: the crash claim is reported but not decided."""
+CRASH_AGENTS = ("ps", "ps-10")
+"""The labels tested by the crash claim against kr-q: ``ps`` with its defaults (acting
+through its model, docs/design.md §5.6) and ``ps-10``, the paper's PS (greedy on Q̂)."""
 _PLAN_STATS = (
     "backups",
     "fallback_share",
@@ -249,12 +255,104 @@ def crash_claim(rows: list[dict[str, Any]], env: str, better: str = "ps",
     else:
         measured += f"; too few to test, {CRASH_MIN_SEEDS} needed"
     return {
-        "claim": f"PS crashes less than model-free kr-q while learning {env}",
+        "claim": f"PS ({better}) crashes less than model-free {worse} while learning {env}",
         "source": "paper §1 (the car that must not crash to learn)",
         "expected": f"failures per trial: {better} < {worse} (p < {CRASH_ALPHA} over seeds)",
         "measured": measured + ")",
         "holds": holds,
     }
+
+
+BALANCE_ENV = "CartPole-v0"
+"""The domain of the balance claims (:func:`balance_claims`)."""
+BALANCE_BY = 10
+"""The trial by which the greedy policy must balance from every evaluation start."""
+BALANCE_MAX_FAILURES = 10
+"""The most failures one run may have while learning cart-pole."""
+
+
+def _per_seed(rows: list[dict[str, Any]], env: str, agent: str) -> dict[int, list[dict[str, Any]]]:
+    out: dict[int, list[dict[str, Any]]] = {}
+    for r in sorted(rows, key=lambda r: (r["seed"], r["trial"])):
+        if r["env"] == env and r["agent"] == agent:
+            out.setdefault(int(r["seed"]), []).append(r)
+    return out
+
+
+def balanced_from(trial_rows: list[dict[str, Any]]) -> float | None:
+    """The first evaluated trial after which no greedy evaluation episode failed, at
+    that evaluation and at every later one (``inf`` when the last evaluation failed);
+    ``None`` when the rows record no ``eval_failures`` (a run from before the column)."""
+    evals = [r for r in trial_rows if r.get("eval_return") is not None]
+    if not evals or any(r.get("eval_failures") is None for r in evals):
+        return None
+    first = np.inf
+    for r in reversed(evals):
+        if int(r["eval_failures"]) > 0:
+            break
+        first = float(r["trial"])
+    return first
+
+
+def balance_claims(rows: list[dict[str, Any]], agent: str = "ps",
+                   env: str = BALANCE_ENV) -> list[dict[str, Any]]:
+    """Cart-pole's targets beyond the paper, per seed of ``agent``: its greedy policy
+    balances (no evaluation episode fails) from trial :data:`BALANCE_BY` on at every
+    evaluation to the last trial; at most :data:`BALANCE_MAX_FAILURES` failures while
+    learning; the median final normalized score at least :data:`SCORE_TARGET`. Empty when
+    ``agent`` has no rows on ``env``."""
+    seeds = _per_seed(rows, env, agent)
+    if not seeds:
+        return []
+    last = max(int(r["trial"]) for rs in seeds.values() for r in rs)
+    source = "lazyrl's own (PILCO, published: cart-pole swing-up in about 7 trials)"
+    first = {s: balanced_from(rs) for s, rs in seeds.items()}
+    known = [f for f in first.values() if f is not None]
+    by = min(BALANCE_BY, last)
+    balance = {
+        "claim": f"{agent}'s greedy policy balances from every evaluation start by trial "
+                 f"{by} and at every later evaluation to trial {last}, on every seed",
+        "source": source,
+        "expected": f"balanced from trial <= {by} (every seed)",
+        "measured": ("eval_failures not recorded" if len(known) < len(first) else
+                     "balanced from trial " + ", ".join(
+                         "never" if not np.isfinite(f) else f"{f:g}" for f in known)
+                     + f" ({len(known)} seeds)"),
+        "holds": None if len(known) < len(first) else all(f <= by for f in known),
+    }
+    fails = [sum(int(r["failure"]) for r in rs) for rs in seeds.values()]
+    failures = {
+        "claim": f"{agent} fails at most {BALANCE_MAX_FAILURES} times in {last} trials of "
+                 f"{env}, on every seed",
+        "source": source,
+        "expected": f"<= {BALANCE_MAX_FAILURES} failures per run",
+        "measured": "failures per run " + ", ".join(str(f) for f in fails),
+        "holds": max(fails) <= BALANCE_MAX_FAILURES,
+    }
+    finals = [float(rs[-1]["eval_score"]) for rs in seeds.values()
+              if rs[-1].get("eval_score") is not None]
+    med = float(np.median(finals)) if finals else np.nan
+    score = {
+        "claim": f"{agent}'s final greedy score on {env} is at least {SCORE_TARGET:g} "
+                 "(median over seeds)",
+        "source": source,
+        "expected": f">= {SCORE_TARGET:g}",
+        "measured": (f"median {fmt(med)} over {len(finals)} seeds (min {fmt(min(finals))})"
+                     if finals else "not evaluated"),
+        "holds": bool(finals) and med >= SCORE_TARGET,
+    }
+    return [balance, failures, score]
+
+
+def _last_eval_failures(rows: list[dict[str, Any]], env: str, agent: str) -> str:
+    """The failed greedy episodes of each seed's last evaluation, summed ("–" when none
+    was recorded)."""
+    total, seen = 0, False
+    for rs in _per_seed(rows, env, agent).values():
+        evals = [r for r in rs if r.get("eval_failures") is not None]
+        if evals:
+            total, seen = total + int(evals[-1]["eval_failures"]), True
+    return str(total) if seen else "–"
 
 
 def analyze_domains(run_dir: Path) -> Analysis:
@@ -279,10 +377,14 @@ def analyze_domains(run_dir: Path) -> Analysis:
                 "final greedy return": fmt((s.get("eval_return_final") or {}).get("mean")),
                 "reference return": fmt(ref),
                 "final score": fmt((s.get("eval_score_final") or {}).get("mean")),
+                "failed eval episodes, last eval (all seeds)": _last_eval_failures(
+                    run.rows, env, agent),
                 "ms per real step": _ms_per_step(run, agent, env),
             })
-        claim = crash_claim(run.rows, env)
-        if claim is not None:
-            claims.append(claim)
+        for better in CRASH_AGENTS:
+            claim = crash_claim(run.rows, env, better=better)
+            if claim is not None:
+                claims.append(claim)
+    claims += balance_claims(run.rows)
     md = "#### Failures and final greedy returns per domain\n\n" + markdown_table(table)
     return Analysis(claims, md)

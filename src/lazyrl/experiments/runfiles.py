@@ -36,8 +36,10 @@ ANALYSIS_FILE = "analysis.md"
 BASE_COLUMNS = ("env", "agent", "seed", "trial", "return", "length", "wall_s", "failure")
 """The first columns of ``trials.csv``; domain events, agent statistics and the eval
 columns follow."""
-EVAL_COLUMNS = ("eval_return", "eval_score")
-"""Columns filled on the trials after which a greedy evaluation ran."""
+EVAL_COLUMNS = ("eval_return", "eval_score", "eval_failures")
+"""Columns filled on the trials after which a greedy evaluation ran: the mean greedy
+return, its normalized score (where the env has a reference), and how many of the
+evaluation's episodes failed (ended by ``terminated``, not by the time limit)."""
 _TEXT_COLUMNS = frozenset({"env", "agent"})
 _INT_COLUMNS = ("seed", "trial", "length", "failure")
 _FLOAT_COLUMNS = ("return", "wall_s")

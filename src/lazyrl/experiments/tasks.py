@@ -25,7 +25,7 @@ import numpy as np
 
 from lazyrl.agents.registry import AgentSpec, agent_spec, make_agent, register_spec
 from lazyrl.experiments.config import EvalConfig, ExperimentConfig
-from lazyrl.experiments.evaluation import evaluate, zero_action_return
+from lazyrl.experiments.evaluation import evaluate, evaluate_episodes, zero_action_return
 from lazyrl.experiments.wrappers import StartSchedule
 
 
@@ -130,8 +130,9 @@ def _learn(task: LearningTask, out: TaskResult, schedule: EvalSchedule | None) -
         done = point
         if schedule is not None and eval_env is not None:
             ev = schedule.config
-            returns = evaluate(agent, eval_env, starts=ev.starts, seeds=ev.seeds)
-            out.records[-1]["eval_return"] = float(np.mean(returns))
+            episodes = evaluate_episodes(agent, eval_env, starts=ev.starts, seeds=ev.seeds)
+            out.records[-1]["eval_return"] = float(np.mean([e.ret for e in episodes]))
+            out.records[-1]["eval_failures"] = sum(e.terminated for e in episodes)
     env.close()
 
 
