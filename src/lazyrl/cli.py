@@ -14,7 +14,10 @@ import sys
 import textwrap
 import warnings
 from collections.abc import Sequence
-from typing import NoReturn, TextIO
+from typing import TYPE_CHECKING, NoReturn, TextIO
+
+if TYPE_CHECKING:
+    from lazyrl.experiments.backends import Backend
 
 _ENV_SUMMARIES = {
     "lazyrl/CartCenteringSmall-v0": "cart-centering CC-A, Figure 1 (Δt 0.2 s, world ±1, 50 steps)",
@@ -44,6 +47,30 @@ def _positive(text: str) -> int:
     return value
 
 
+def _engine_options(p: argparse.ArgumentParser) -> None:
+    """--backend, --scheduler and --address (docs/cluster.md)."""
+    p.add_argument("--backend", choices=("loky", "dask", "ray"), default="loky",
+                   help="where the cells run: local processes (loky, the default), "
+                        "dask.distributed or Ray")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="with --backend dask: a running scheduler (default: a local "
+                        "cluster of --jobs workers)")
+    p.add_argument("--address", metavar="ADDRESS",
+                   help="with --backend ray: a running Ray cluster (default: a local Ray "
+                        "with --jobs CPUs)")
+
+
+def _engine(args: argparse.Namespace) -> Backend:
+    """The run's backend and cluster address, or ``_BadInput`` for a mismatched pair."""
+    if args.scheduler is not None and args.backend != "dask":
+        raise _BadInput("--scheduler is a dask scheduler's address; it needs --backend dask")
+    if args.address is not None and args.backend != "ray":
+        raise _BadInput("--address is a Ray cluster's address; it needs --backend ray")
+    from lazyrl.experiments.backends import Backend
+
+    return Backend(args.backend, args.scheduler or args.address)
+
+
 def _parser() -> _Parser:
     p = _Parser(prog="lazyrl", description="Sample-efficient RL in continuous domains.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -57,6 +84,7 @@ def _parser() -> _Parser:
     run.add_argument("--out", help="the run folder (default runs/<name>-<timestamp>)")
     run.add_argument("--quick", action="store_true", help="the experiment's quick mode")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    _engine_options(run)
     run.add_argument("--env", action="append", metavar="ENV", help="only this env (repeatable)")
     run.add_argument(
         "--agent", action="append", metavar="AGENT", help="only this agent label (repeatable)"
@@ -71,6 +99,7 @@ def _parser() -> _Parser:
     resume.add_argument("run_dir")
     resume.add_argument("--jobs", type=_positive, help="parallel worker processes")
     resume.add_argument("--quiet", action="store_true", help="no progress bar")
+    _engine_options(resume)
     resume.add_argument("--partial", action="store_true",
                         help="run nothing: write the run files from the cells finished so far")
     resume.add_argument("--fresh", action="store_true",
@@ -87,6 +116,7 @@ def _parser() -> _Parser:
     rep.add_argument("--out", help="output folder (default results/reproduce-<timestamp>)")
     rep.add_argument("--jobs", type=_positive, help="parallel worker processes")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
+    _engine_options(rep)
 
     bench = sub.add_parser("bench", help="run a benchmark and write its JSON")
     bench.add_argument("name")
@@ -123,6 +153,7 @@ def _cmd_list() -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from lazyrl.experiments.runner import load_experiment, run_experiment
 
+    engine = _engine(args)
     config = load_experiment(args.experiment)
     if args.env or args.agent:
         config = config.select(envs=args.env, agents=args.agent)
@@ -134,6 +165,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         jobs=args.jobs,
         quick=args.quick,
         progress=False if args.quiet else None,
+        backend=engine,
     )
     print(f"results in {path}")
     return 0
@@ -147,8 +179,9 @@ def _cmd_resume(args: argparse.Namespace) -> int:
                         "--fresh runs everything anew")
     if args.out is not None and not args.fresh:
         raise _BadInput("--out is the folder of a fresh start; it needs --fresh")
+    engine = _engine(args)
     path = resume_run(args.run_dir, jobs=args.jobs, progress=False if args.quiet else None,
-                      partial=args.partial, fresh=args.fresh, out=args.out)
+                      partial=args.partial, fresh=args.fresh, out=args.out, backend=engine)
     print(f"results in {path}")
     return 0
 
@@ -169,7 +202,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from lazyrl.experiments.report import reproduce
 
     progress = False if args.quiet else None
-    path = reproduce(out=args.out, quick=args.quick, jobs=args.jobs, progress=progress)
+    path = reproduce(out=args.out, quick=args.quick, jobs=args.jobs, progress=progress,
+                     backend=_engine(args))
     print(f"report in {path}")
     return 0
 
@@ -198,6 +232,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(argv: Sequence[str] | None, run_failed: type[Exception]) -> int:
+    from lazyrl.experiments.backends import BackendUnavailableError
+
     try:
         args = _parser().parse_args(list(argv) if argv is not None else None)
         commands = {
@@ -211,7 +247,7 @@ def _main(argv: Sequence[str] | None, run_failed: type[Exception]) -> int:
         return commands[args.command]()
     except SystemExit as exc:  # --help and --version exit through argparse
         return exc.code if isinstance(exc.code, int) else 0
-    except (_BadInput, ValueError, TypeError) as exc:
+    except (_BadInput, ValueError, TypeError, BackendUnavailableError) as exc:
         print(f"lazyrl: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except run_failed as exc:

@@ -332,3 +332,41 @@ def test_platform_info_is_a_fresh_copy():
     first = platform_info()
     first["cpu"] = "changed by a caller"
     assert platform_info()["cpu"] != "changed by a caller"
+
+
+def test_cells_record_their_host_and_the_summary_counts_them(tmp_path):
+    """Each cell names the machine it ran on; the summary counts cells per host and says
+    when the cells came from several platforms (a fresh run on such a cluster warns too)."""
+    import socket
+
+    from lazyrl.experiments import resume_run
+
+    run = run_experiment(drift_config(), out=tmp_path / "run", jobs=1)
+    cell = run / "cells" / "Drift-v0__steady__0.json"
+    assert json.loads(cell.read_text())["host"] == socket.gethostname()
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["hosts"] == {socket.gethostname(): 7}
+    assert "platform_warning" not in summary
+
+    data = json.loads(cell.read_text())
+    data["host"], data["platform"]["cpu"] = "node-7", "another CPU"
+    cell.write_text(json.dumps(data))
+    (run / "cells" / "Drift-v0__random__1.json").unlink()
+    with pytest.warns(RuntimeWarning, match="1 of the 6 kept cells ran on another platform"):
+        resume_run(run, jobs=1)
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["hosts"] == {socket.gethostname(): 6, "node-7": 1}
+    assert summary["platform_warning"].startswith("the cells ran on 2 different platforms")
+
+    from lazyrl.experiments import preflight
+    from lazyrl.experiments.cells import load_cells
+    from lazyrl.experiments.results import write_results
+    from lazyrl.experiments.runfiles import load_run
+    from lazyrl.experiments.tasks import build_tasks
+
+    cfg = drift_config()
+    tasks = build_tasks(cfg.resolve(), preflight.env_specs(cfg.resolve()))
+    kept = load_cells(run, tasks, partial=True)
+    with pytest.warns(RuntimeWarning, match="the cells ran on 2 different platforms"):
+        write_results(cfg.resolve(), run, tasks, kept, 0.0, warn_platforms=True)
+    assert load_run(run).summary["hosts"]["node-7"] == 1

@@ -51,6 +51,15 @@ def test_a_parallel_run_warms_first_and_a_serial_one_does_not(tmp_path, monkeypa
     calls = []
     monkeypatch.setattr(runner, "warm_kernels", lambda ts: calls.append(len(ts)) or 0.0)
     monkeypatch.setattr(runner, "dispatch", lambda ts, jobs, *a, **k: [])
-    runner._run([object(), object()], 2, False, "x", tmp_path)
-    runner._run([object(), object()], 1, False, "x", tmp_path)
+    from lazyrl.experiments.backends import Backend, open_engine
+
+    for jobs in (2, 1):
+        with open_engine(Backend("loky"), jobs) as engine:
+            runner._run([object(), object()], engine, False, "x", tmp_path)
+    assert calls == [2]
+
+    class Remote:  # a remote cluster's workers compile their own kernels
+        local, workers = False, 8
+
+    runner._run([object(), object()], Remote(), False, "x", tmp_path)
     assert calls == [2]

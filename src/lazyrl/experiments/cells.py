@@ -94,7 +94,7 @@ def save_cell(run_dir: Path, r: TaskResult) -> None:
         "trials": None if isinstance(t, BaselineTask) else t.env.trials,
         "config": config, "config_sha256": sha256_of(config),
         "records": r.records, "events": list(r.events), "baseline": r.baseline,
-        "wall_s": r.wall_s, "platform": r.platform,
+        "wall_s": r.wall_s, "platform": r.platform, "host": r.host,
     })
 
 
@@ -162,6 +162,9 @@ def _trailer_mismatch(data: dict[str, Any]) -> str | None:
     plat = data.get("platform")
     if plat is not None and not isinstance(plat, dict):
         return "its platform is not an object"
+    host = data.get("host")
+    if host is not None and not isinstance(host, str):
+        return "its host is not a string"
     return None
 
 
@@ -197,7 +200,8 @@ def load_cell(run_dir: Path, task: Task) -> tuple[TaskResult | None, str | None]
                 rec[k] = math.nan
     plat = data.get("platform")
     return TaskResult(task, records, tuple(data["events"]), dict(data["baseline"]),
-                      float(data["wall_s"]), platform=dict(plat) if plat else None), None
+                      float(data["wall_s"]), platform=dict(plat) if plat else None,
+                      host=data.get("host")), None
 
 
 # -- what a resume keeps ---------------------------------------------------------------
@@ -261,7 +265,8 @@ def _set_aside(path: Path) -> Path:
 
 
 def record_resume(cfg_file: Path, meta: dict[str, Any], cfg: ExperimentConfig,
-                  kept: Sequence[TaskResult], ran: int, jobs: int) -> None:
+                  kept: Sequence[TaskResult], ran: int, jobs: int,
+                  backend: dict[str, Any] | None = None) -> None:
     """Add this resume to ``config.json``'s ``"run"`` entry and rewrite the file.
 
     A run from before the config record gets it now (edits are seen from then on). When
@@ -274,7 +279,7 @@ def record_resume(cfg_file: Path, meta: dict[str, Any], cfg: ExperimentConfig,
         run.update(config_record(cfg.to_dict()))
     run.setdefault("resumed", []).append({
         "at": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
-        "kept": len(kept), "ran": ran, "jobs": jobs, "platform": here,
+        "kept": len(kept), "ran": ran, "jobs": jobs, "platform": here, **(backend or {}),
     })
     other = [c.task.name for c in kept if c.platform != here]
     if other and ran:

@@ -100,4 +100,14 @@ def platforms_of(cells: Iterable[tuple[str, Mapping[str, Any] | None]]) -> list[
     return list(groups.values())
 
 
-__all__ = ["LIBRARIES", "platform_info", "platforms_of"]
+def hosts_of(hosts: Iterable[str | None]) -> dict[str, int]:
+    """How many cells each machine ran, for a run's ``summary.json`` (``"unrecorded"``
+    for cell files written before hosts were recorded)."""
+    out: dict[str, int] = {}
+    for h in hosts:
+        key = h if h else "unrecorded"
+        out[key] = out.get(key, 0) + 1
+    return out
+
+
+__all__ = ["LIBRARIES", "hosts_of", "platform_info", "platforms_of"]

@@ -21,9 +21,10 @@ import numpy as np
 
 from lazyrl._files import atomic_write_text
 from lazyrl.experiments.analysis import fmt, markdown_table
+from lazyrl.experiments.backends import Backend
 from lazyrl.experiments.catalog import paper_experiments
 from lazyrl.experiments.runfiles import load_run
-from lazyrl.experiments.runner import RunFailedError, prepare, run_experiment
+from lazyrl.experiments.runner import RunFailedError, as_backend, prepare, run_experiment
 
 REPORT_FILE = "report.md"
 
@@ -36,6 +37,8 @@ def reproduce(
     experiments: Sequence[str] | None = None,
     progress: bool | None = None,
     strict: bool = True,
+    backend: str | Backend = "loky",
+    scheduler: str | None = None,
 ) -> Path:
     """Run the paper's experiments into ``out/<experiment>/`` and write ``out/report.md``.
 
@@ -53,6 +56,9 @@ def reproduce(
         Progress bars; default only on a terminal.
     strict : bool
         Raise :class:`RunFailedError` after writing the report when a run failed.
+    backend, scheduler
+        The engine the cells run on and the cluster to connect to, as for
+        :func:`~lazyrl.experiments.runner.run_experiment` (docs/cluster.md).
 
     Returns
     -------
@@ -63,7 +69,10 @@ def reproduce(
     ------
     ValueError
         On invalid input (all experiments are checked before anything is written).
+    BackendUnavailableError
+        When the engine cannot be used (before anything is written).
     """
+    engine = as_backend(backend, scheduler)
     names = list(experiments) if experiments is not None else paper_experiments()
     if not names:
         raise ValueError("no experiments to reproduce")
@@ -79,7 +88,8 @@ def reproduce(
     for name in names:
         try:
             run_experiment(
-                name, out=out / name, jobs=jobs, quick=quick, progress=progress, strict=True
+                name, out=out / name, jobs=jobs, quick=quick, progress=progress, strict=True,
+                backend=engine,
             )
         except RunFailedError as exc:
             failures.extend({**f, "run": f"{name}/{f['run']}"} for f in exc.failures)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import traceback
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -40,7 +41,7 @@ from lazyrl.experiments.jsonio import (
     sha256_of,
     write_json,
 )
-from lazyrl.experiments.provenance import platform_info, platforms_of
+from lazyrl.experiments.provenance import hosts_of, platform_info, platforms_of
 from lazyrl.experiments.runfiles import (
     ANALYSIS_FILE,
     BASE_COLUMNS,
@@ -100,6 +101,7 @@ def write_results(
     results: list[TaskResult],
     wall_s: float,
     missing: Sequence[str] = (),
+    warn_platforms: bool = False,
 ) -> list[dict[str, Any]]:
     """Write ``trials.csv``, ``summary.json``, the plots, the analysis and ``errors.txt``.
 
@@ -117,6 +119,9 @@ def write_results(
         The run's wall time.
     missing : sequence of str
         Tasks not run yet (a partial resume): listed under ``"missing"`` in the summary.
+    warn_platforms : bool
+        Warn (``RuntimeWarning``) when the cells came from more than one platform; the
+        summary's ``"platform_warning"`` says so either way.
 
     Returns
     -------
@@ -141,6 +146,15 @@ def write_results(
     summary["errors"] = failures
     summary["platforms"] = platforms_of((r.task.name, r.platform) for r in results
                                         if r.error is None)
+    summary["hosts"] = hosts_of(r.host for r in results if r.error is None)
+    if len(summary["platforms"]) > 1:
+        summary["platform_warning"] = (
+            f"the cells ran on {len(summary['platforms'])} different platforms; their "
+            "numbers may differ in detail from a run on one")
+        if warn_platforms:
+            warnings.warn(f"{run_dir}: {summary['platform_warning']} (summary.json lists "
+                          "each platform's cells under 'platforms')", RuntimeWarning,
+                          stacklevel=3)
     if missing:
         summary["missing"] = list(missing)
     traces = [f"== {r.task.name}\n{r.trace}" for r in results if r.error]

@@ -23,6 +23,7 @@ from typing import Any
 
 from lazyrl.experiments import cells, preflight
 from lazyrl.experiments.analysis import run_analysis
+from lazyrl.experiments.backends import Backend, BackendUnavailableError, Engine, open_engine
 from lazyrl.experiments.catalog import get_analysis, legacy_analysis_notice
 from lazyrl.experiments.config import ExperimentConfig
 from lazyrl.experiments.jsonio import write_json
@@ -104,6 +105,8 @@ def run_experiment(
     *,
     progress: bool | None = None,
     strict: bool = True,
+    backend: str | Backend = "loky",
+    scheduler: str | None = None,
 ) -> Path:
     """Run an experiment and write its run folder.
 
@@ -124,6 +127,14 @@ def run_experiment(
         Show a progress bar; default only when stderr is a terminal.
     strict : bool
         Raise :class:`RunFailedError` after writing when a cell failed (else only warn).
+    backend : {"loky", "dask", "ray"} or Backend
+        The engine the cells run on (:mod:`~lazyrl.experiments.backends`, docs/cluster.md):
+        local loky processes, dask.distributed, or Ray. The cells, and so the files, are
+        the same on each.
+    scheduler : str, optional
+        The running cluster to connect to: a dask scheduler's address, or a Ray cluster's
+        (``ray.init``'s ``address``). Without it, dask and Ray start a local cluster of
+        ``jobs`` workers for the run.
 
     Returns
     -------
@@ -135,42 +146,62 @@ def run_experiment(
     ------
     ValueError
         On invalid input (see :func:`prepare`); nothing is written then.
+    BackendUnavailableError
+        When the engine's package is missing or its cluster cannot be reached; nothing is
+        written then.
     RunFailedError
         When ``strict`` and a cell failed (after everything that finished is written).
     """
+    engine = as_backend(backend, scheduler)
     plan = prepare(name_or_config, out, seeds, trials, jobs, quick)
-    return _start(plan, quick, progress, strict)
+    return _start(plan, quick, progress, strict, engine)
 
 
-def _start(plan: Plan, quick: bool, progress: bool | None, strict: bool,
+def as_backend(backend: str | Backend, address: str | None = None) -> Backend:
+    """``backend`` as a :class:`~lazyrl.experiments.backends.Backend` (a name and the
+    cluster's address), or ``ValueError`` naming what is wrong."""
+    if isinstance(backend, Backend):
+        if address is not None and address != backend.address:
+            raise ValueError("give the cluster's address in the Backend or as scheduler, "
+                             "not both")
+        return backend
+    return Backend(backend, address)
+
+
+def _start(plan: Plan, quick: bool, progress: bool | None, strict: bool, backend: Backend,
            extra: dict[str, Any] | None = None) -> Path:
     """Run a prepared plan into its (new) folder; ``extra`` goes into config.json's
-    ``"run"`` entry."""
+    ``"run"`` entry. The engine starts (or is reached) before anything is written."""
     cfg, run_dir, tasks = plan.config, plan.run_dir, list(plan.tasks)
-    t0 = time.perf_counter()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    write_run_config(run_dir, cfg, quick=quick, quick_means=plan.quick_means, jobs=plan.jobs,
-                     extra=extra)
-    results = _run(tasks, plan.jobs, progress, cfg.name, run_dir)
+    with open_engine(backend, plan.jobs) as engine:
+        t0 = time.perf_counter()
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_run_config(run_dir, cfg, quick=quick, quick_means=plan.quick_means,
+                         jobs=plan.jobs, extra={**backend.record(), **(extra or {})})
+        results = _run(tasks, engine, progress, cfg.name, run_dir)
     return _finish(cfg, run_dir, tasks, results, time.perf_counter() - t0, strict)
 
 
-def _run(tasks: list[Task], jobs: int, progress: bool | None, desc: str,
+def _run(tasks: list[Task], engine: Engine, progress: bool | None, desc: str,
          run_dir: Path) -> list[TaskResult]:
-    """Run ``tasks``, saving each one's cell file as it finishes; with several workers,
-    their kernels are compiled here first (:func:`~lazyrl.experiments.warmup.warm_kernels`),
-    so the workers load them instead of each compiling the same ones."""
+    """Run ``tasks`` on ``engine``, saving each one's cell file as it comes back; with
+    several workers on this machine, their kernels are compiled here first
+    (:func:`~lazyrl.experiments.warmup.warm_kernels`), so the workers load them instead of
+    each compiling the same ones (a remote cluster's workers compile their own)."""
     show = sys.stderr.isatty() if progress is None else progress
-    if jobs > 1 and len(tasks) > 1:
+    if engine.local and engine.workers > 1 and len(tasks) > 1:
         seconds = warm_kernels(tasks)
         if show:
             print(f"kernels ready in {seconds:.1f} s", file=sys.stderr)
-    return dispatch(tasks, jobs, show, desc, on_done=lambda r: cells.save_cell(run_dir, r))
+    return dispatch(tasks, engine.workers, show, desc,
+                    on_done=lambda r: cells.save_cell(run_dir, r), engine=engine)
 
 
 def _finish(cfg: ExperimentConfig, run_dir: Path, tasks: list[Task], results: list[TaskResult],
-            wall_s: float, strict: bool) -> Path:
-    failures = write_results(cfg, run_dir, tasks, results, wall_s)
+            wall_s: float, strict: bool, ran: bool = True) -> Path:
+    """Write the run files; ``ran``: some cells ran now (a warning then says when the run's
+    cells came from several platforms)."""
+    failures = write_results(cfg, run_dir, tasks, results, wall_s, warn_platforms=ran)
     if failures:
         err = RunFailedError(run_dir, failures)
         if strict:
@@ -188,6 +219,8 @@ def resume_run(
     partial: bool = False,
     fresh: bool = False,
     out: str | os.PathLike[str] | None = None,
+    backend: str | Backend = "loky",
+    scheduler: str | None = None,
 ) -> Path:
     """Finish an interrupted or partly failed run in its own folder.
 
@@ -230,6 +263,9 @@ def resume_run(
         Start the experiment of ``config.json`` afresh in a new folder.
     out : path, optional
         With ``fresh``: the new folder (default ``<name>-<timestamp>`` beside ``run_dir``).
+    backend, scheduler
+        The engine that runs the missing cells, as for :func:`run_experiment` (a run may
+        resume on another engine than it started on: the cells are the same).
 
     Returns
     -------
@@ -251,6 +287,7 @@ def resume_run(
                          "anew), not both")
     if out is not None and not fresh:
         raise ValueError("out is the folder of a fresh start; give fresh=True (--fresh) too")
+    engine = as_backend(backend, scheduler)
     path = Path(run_dir)
     cfg_file, meta, cfg = preflight.read_run_config(path)
     n_jobs = preflight.check_jobs(jobs)
@@ -260,7 +297,7 @@ def resume_run(
         where = preflight.out_dir(cfg, out, base=path.parent) if out is None else out
         plan = prepare(cfg, out=where, jobs=n_jobs)
         plan = replace(plan, quick_means=run.get("quick_means") if quick else None)
-        return _start(plan, quick, progress, strict, extra={"fresh_from": str(path)})
+        return _start(plan, quick, progress, strict, engine, extra={"fresh_from": str(path)})
     cells.check_not_edited(cfg_file, meta, cfg, path)
     tasks = build_tasks(cfg, preflight.env_specs(cfg))
     kept = cells.load_cells(path, tasks, partial=partial)
@@ -272,9 +309,15 @@ def resume_run(
         write_results(cfg, path, done, kept, time.perf_counter() - t0,
                       missing=[t.name for t in todo])
         return path
-    cells.record_resume(cfg_file, meta, cfg, kept, ran=len(todo), jobs=n_jobs)
-    results = kept + (_run(todo, n_jobs, progress, cfg.name, path) if todo else [])
-    return _finish(cfg, path, tasks, results, time.perf_counter() - t0, strict)
+    if not todo:
+        cells.record_resume(cfg_file, meta, cfg, kept, ran=0, jobs=n_jobs)
+        return _finish(cfg, path, tasks, kept, time.perf_counter() - t0, strict, ran=False)
+    with open_engine(engine, n_jobs) as running:  # reached before anything is written
+        cells.record_resume(cfg_file, meta, cfg, kept, ran=len(todo), jobs=n_jobs,
+                            backend=engine.record())
+        results = kept + _run(todo, running, progress, cfg.name, path)
+    # record_resume has warned if kept cells came from another platform than this one
+    return _finish(cfg, path, tasks, results, time.perf_counter() - t0, strict, ran=False)
 
 
 def reanalyze(run_dir: str | os.PathLike[str]) -> Path | None:
@@ -313,5 +356,5 @@ def reanalyze(run_dir: str | os.PathLike[str]) -> Path | None:
     return out
 
 
-__all__ = ["Plan", "RunFailedError", "load_experiment", "prepare", "reanalyze", "resume_run",
-           "run_experiment"]
+__all__ = ["Backend", "BackendUnavailableError", "Plan", "RunFailedError", "as_backend",
+           "load_experiment", "prepare", "reanalyze", "resume_run", "run_experiment"]

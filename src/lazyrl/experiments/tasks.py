@@ -111,6 +111,9 @@ class TaskResult:
     platform: dict[str, str] | None = None
     """Where it ran (:func:`~lazyrl.experiments.provenance.platform_info`); None for a cell
     file written before platforms were recorded."""
+    host: str | None = None
+    """The name of the machine it ran on; None for a cell file written before hosts were
+    recorded."""
 
 
 def _learn(task: LearningTask, out: TaskResult, schedule: EvalSchedule | None) -> None:

@@ -6,8 +6,9 @@ BLAS thread, so that its numbers do not depend on how many run at once, and neve
 its failure comes back as ``error`` and ``trace``, and a worker lost on the way (killed,
 out of memory) fails the tasks that had not come back, keeping those that had.
 
-Where the tasks run is chosen in one place, :func:`_backend`: in this process for one job
-or one task, else in loky worker processes through joblib. Each worker watches the run's
+Where the tasks run is chosen by the engine (:mod:`~lazyrl.experiments.backends`: loky,
+dask or Ray); this module is the loky one (:func:`local_results`): in this process for
+one job or one task, else in loky worker processes through joblib. Each worker watches the run's
 process and ends itself within a second of its death (:func:`_watch_parent`), and loky's
 resource trackers, which exit when the last holder of their pipe does, follow: a killed
 run leaves no process behind.
@@ -17,22 +18,29 @@ from __future__ import annotations
 
 import contextlib
 import os
+import socket
 import sys
 import threading
 import time
 import traceback
 from collections.abc import Callable, Generator, Iterator, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from lazyrl._files import pid_alive
 from lazyrl.experiments.provenance import platform_info
 from lazyrl.experiments.tasks import Task, TaskResult
+
+if TYPE_CHECKING:
+    from lazyrl.experiments.backends import Engine
 
 _WATCHED_BY: int | None = None
 """The pid of the process whose watchdog thread runs (a forked child inherits this global
 but not the thread, so it compares the pid, not a flag)."""
 ORPHAN_EXIT_CODE = 70
 """A worker's exit status when it ends itself because the run's process is gone."""
+BLAS_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+"""The environment of every worker process: one BLAS thread, so that a task's numbers do
+not depend on how many run at once (loky sets it through ``inner_max_num_threads``)."""
 
 
 def _watch_parent(parent_pid: int, interval: float = 0.25) -> None:
@@ -101,6 +109,7 @@ def execute(task: Task) -> TaskResult:
         out.trace = traceback.format_exc()
     out.wall_s = time.perf_counter() - start
     out.platform = platform_info()
+    out.host = socket.gethostname()
     return out
 
 
@@ -141,8 +150,9 @@ def _loky(tasks: Sequence[Task], jobs: int) -> Generator[TaskResult, None, None]
         yield from par(delayed(_execute_in_worker)(t, parent) for t in tasks)
 
 
-def _backend(tasks: Sequence[Task], jobs: int) -> Generator[TaskResult, None, None]:
-    """Where the tasks run: the one place that chooses (in this process, or loky workers).
+def local_results(tasks: Sequence[Task], jobs: int) -> Generator[TaskResult, None, None]:
+    """The loky engine: in this process for one job or one task, else in ``jobs`` loky
+    worker processes.
 
     Returns the results as they finish; an exception while iterating means a worker was
     lost (:func:`dispatch` keeps what came back).
@@ -152,21 +162,32 @@ def _backend(tasks: Sequence[Task], jobs: int) -> Generator[TaskResult, None, No
     return _loky(tasks, jobs)
 
 
+def lost_result(task: Task, exc: BaseException) -> TaskResult:
+    """The result of a task whose worker was lost (killed, out of memory) for good."""
+    return TaskResult(task, error=f"worker lost: {type(exc).__name__}: {exc}",
+                      trace="".join(traceback.format_exception(exc)))
+
+
 def dispatch(tasks: Sequence[Task], jobs: int, progress: bool, desc: str,
-             on_done: Callable[[TaskResult], None] | None = None) -> list[TaskResult]:
-    """Run ``tasks`` on ``jobs`` processes and return every task's result.
+             on_done: Callable[[TaskResult], None] | None = None,
+             engine: Engine | None = None) -> list[TaskResult]:
+    """Run ``tasks`` on ``engine`` (default: ``jobs`` local processes) and return every
+    task's result.
 
     Parameters
     ----------
     tasks : sequence of Task
     jobs : int
-        Worker processes (1: run in this process).
+        Worker processes of the default engine (1: run in this process).
     progress : bool
         Show a progress bar (and each failure as it happens) on stderr.
     desc : str
         The progress bar's label.
     on_done : callable, optional
         Called with each result as it comes back (the runner saves its cell file).
+    engine : Engine, optional
+        A running engine (:func:`lazyrl.experiments.backends.open_engine`): loky, dask or
+        Ray.
 
     Returns
     -------
@@ -187,7 +208,8 @@ def dispatch(tasks: Sequence[Task], jobs: int, progress: bool, desc: str,
             bar.write(f"failed: {r.task.name}: {r.error}", file=sys.stderr)
 
     try:
-        with contextlib.closing(_backend(tasks, jobs)) as results:
+        results = engine.run(tasks) if engine is not None else local_results(tasks, jobs)
+        with contextlib.closing(results):  # type: ignore[type-var]
             for r in results:
                 collect(r)
     except Exception as exc:  # a worker died (killed, out of memory): keep what finished
