@@ -229,3 +229,31 @@ def test_timeit_calls_the_function_repeat_times_number():
     with pytest.raises(ValueError, match="repeat"):
         timeit(lambda: None, repeat=0)
     assert machine_info()["cpu_count"] == os.cpu_count()
+
+
+def test_version_and_no_abbreviations(tmp_path, capsys):
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"lazyrl {lazyrl.__version__}"
+    # "--seed 2" is not "--seeds 2": refused, nothing written
+    out = tmp_path / "run"
+    assert main(["run", "references", "--seed", "2", "--out", str(out)]) == 2
+    assert "unrecognized arguments: --seed 2" in capsys.readouterr().err
+    assert main(["reproduce", "--qui", "--out", str(out)]) == 2
+    assert not out.exists()
+
+
+def test_reproduce_refuses_a_file_or_a_run_folder_as_out(tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("mine")
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text("{}")
+    for out, needle in ((afile, "is not a folder"), (afile / "sub", "its parent"),
+                        (run, "is a run folder (config.json)")):
+        assert main(["reproduce", "--quick", "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and needle in err, err
+    assert afile.read_text() == "mine" and sorted(p.name for p in run.iterdir()) == [
+        "config.json"]
+    assert main(["run", "references", "--out", str(afile / "x")]) == 2
+    assert "its parent" in capsys.readouterr().err

@@ -14,7 +14,7 @@ import sys
 import textwrap
 import warnings
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, NoReturn, TextIO
+from typing import TYPE_CHECKING, Any, NoReturn, TextIO
 
 if TYPE_CHECKING:
     from lazyrl.experiments.backends import Backend
@@ -33,6 +33,11 @@ class _BadInput(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args: Any, **kw: Any) -> None:
+        # no abbreviations: "--seed 2" must not be taken silently as "--seeds 2"
+        kw.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kw)
+
     def error(self, message: str) -> NoReturn:
         raise _BadInput(message)
 
@@ -72,7 +77,10 @@ def _engine(args: argparse.Namespace) -> Backend:
 
 
 def _parser() -> _Parser:
+    from lazyrl._version import __version__
+
     p = _Parser(prog="lazyrl", description="Sample-efficient RL in continuous domains.")
+    p.add_argument("--version", action="version", version=f"lazyrl {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sub.add_parser("list", help="list envs, agents and experiments")
 

@@ -170,6 +170,19 @@ def _check_agent(env_cfg: EnvConfig, spec: gym.envs.registration.EnvSpec, name: 
         ) from exc
 
 
+def check_folder(out: str | os.PathLike[str]) -> Path:
+    """``out`` as a folder that exists or can be made: ``ValueError`` when it, or a folder
+    above it, is a file."""
+    path = Path(out)
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                where = "" if p == path else f" (its parent {str(p)!r} is a file)"
+                raise ValueError(f"out {str(path)!r} is not a folder{where}")
+            break
+    return path
+
+
 def out_dir(cfg: ExperimentConfig, out: str | os.PathLike[str] | None,
             base: Path = Path("runs")) -> Path:
     """The run folder: ``out``, which must not hold a run yet, or a new
@@ -181,9 +194,7 @@ def out_dir(cfg: ExperimentConfig, out: str | os.PathLike[str] | None,
         When ``out`` is a file or already holds a run.
     """
     if out is not None:
-        path = Path(out)
-        if path.exists() and not path.is_dir():
-            raise ValueError(f"out {str(path)!r} exists and is not a folder")
+        path = check_folder(out)
         taken = [f for f in RUN_FILES if (path / f).exists()]
         if taken:
             raise ValueError(f"out {str(path)!r} already holds a run ({', '.join(taken)})")

@@ -23,7 +23,8 @@ from lazyrl._files import atomic_write_text
 from lazyrl.experiments.analysis import fmt, markdown_table
 from lazyrl.experiments.backends import Backend
 from lazyrl.experiments.catalog import paper_experiments
-from lazyrl.experiments.runfiles import load_run
+from lazyrl.experiments import preflight
+from lazyrl.experiments.runfiles import RUN_FILES, load_run
 from lazyrl.experiments.runner import RunFailedError, as_backend, prepare, run_experiment
 
 REPORT_FILE = "report.md"
@@ -78,9 +79,13 @@ def reproduce(
         raise ValueError("no experiments to reproduce")
     if out is None:
         out = Path("results") / f"reproduce-{_dt.datetime.now():%Y%m%d-%H%M%S}"
-    out = Path(out)
+    out = preflight.check_folder(out)
     if (out / REPORT_FILE).exists():
         raise ValueError(f"out {str(out)!r} already holds a {REPORT_FILE}")
+    taken = [f for f in RUN_FILES if (out / f).exists()]
+    if taken:
+        raise ValueError(f"out {str(out)!r} is a run folder ({', '.join(taken)}), not a "
+                         "folder for a report; give a new or empty folder")
     for name in names:  # validate every experiment before the first is run
         prepare(name, out=out / name, jobs=jobs, quick=quick)
     t0 = time.perf_counter()
