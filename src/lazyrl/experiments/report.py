@@ -20,10 +20,10 @@ from typing import Any
 import numpy as np
 
 from lazyrl._files import atomic_write_text
+from lazyrl.experiments import preflight
 from lazyrl.experiments.analysis import fmt, markdown_table
 from lazyrl.experiments.backends import Backend
 from lazyrl.experiments.catalog import paper_experiments
-from lazyrl.experiments import preflight
 from lazyrl.experiments.runfiles import RUN_FILES, load_run
 from lazyrl.experiments.runner import RunFailedError, as_backend, prepare, run_experiment
 

@@ -124,7 +124,8 @@ def run_experiment(
     quick : bool
         Apply the experiment's quick overrides (fewer seeds and trials) first.
     progress : bool, optional
-        Show a progress bar; default only when stderr is a terminal.
+        Show a progress bar (``True``) or nothing (``False``); default a bar when stderr
+        is a terminal, else one line per finished cell with the time left.
     strict : bool
         Raise :class:`RunFailedError` after writing when a cell failed (else only warn).
     backend : {"loky", "dask", "ray"} or Backend
@@ -188,12 +189,15 @@ def _run(tasks: list[Task], engine: Engine, progress: bool | None, desc: str,
     several workers on this machine, their kernels are compiled here first
     (:func:`~lazyrl.experiments.warmup.warm_kernels`), so the workers load them instead of
     each compiling the same ones (a remote cluster's workers compile their own)."""
-    show = sys.stderr.isatty() if progress is None else progress
+    if progress is None:  # a bar on a terminal, else one line per finished cell (a log)
+        mode = "bar" if sys.stderr.isatty() else "lines"
+    else:
+        mode = "bar" if progress else "off"
     if engine.local and engine.workers > 1 and len(tasks) > 1:
         seconds = warm_kernels(tasks)
-        if show:
-            print(f"kernels ready in {seconds:.1f} s", file=sys.stderr)
-    return dispatch(tasks, engine.workers, show, desc,
+        if mode != "off":
+            print(f"[{desc}] kernels ready in {seconds:.1f} s", file=sys.stderr, flush=True)
+    return dispatch(tasks, engine.workers, mode, desc,
                     on_done=lambda r: cells.save_cell(run_dir, r), engine=engine)
 
 

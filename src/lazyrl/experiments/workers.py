@@ -19,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import os
 import socket
-import sys
 import threading
 import time
 import traceback
@@ -168,7 +167,7 @@ def lost_result(task: Task, exc: BaseException) -> TaskResult:
                       trace="".join(traceback.format_exception(exc)))
 
 
-def dispatch(tasks: Sequence[Task], jobs: int, progress: bool, desc: str,
+def dispatch(tasks: Sequence[Task], jobs: int, progress: bool | str, desc: str,
              on_done: Callable[[TaskResult], None] | None = None,
              engine: Engine | None = None) -> list[TaskResult]:
     """Run ``tasks`` on ``engine`` (default: ``jobs`` local processes) and return every
@@ -179,10 +178,12 @@ def dispatch(tasks: Sequence[Task], jobs: int, progress: bool, desc: str,
     tasks : sequence of Task
     jobs : int
         Worker processes of the default engine (1: run in this process).
-    progress : bool
-        Show a progress bar (and each failure as it happens) on stderr.
+    progress : bool or {"bar", "lines", "off"}
+        What to show on stderr as cells finish (:class:`~lazyrl.experiments.progress.
+        Progress`): a bar (``True``), one line per cell with the time left, or nothing
+        (``False``); a failure is shown as it happens either way, except with "off".
     desc : str
-        The progress bar's label.
+        The experiment's name, for the bar or the lines.
     on_done : callable, optional
         Called with each result as it comes back (the runner saves its cell file).
     engine : Engine, optional
@@ -194,18 +195,18 @@ def dispatch(tasks: Sequence[Task], jobs: int, progress: bool, desc: str,
     list of TaskResult
         In the order they finished; a task whose worker was lost has an ``error``.
     """
-    from tqdm.auto import tqdm
+    from lazyrl.experiments.progress import Progress
 
-    bar = tqdm(total=len(tasks), desc=desc, unit="run", disable=not progress, file=sys.stderr)
+    mode = ("bar" if progress else "off") if isinstance(progress, bool) else progress
+    workers = engine.workers if engine is not None else jobs
+    shown = Progress(tasks, min(workers, max(1, len(tasks))), desc, str(mode))
     done: list[TaskResult] = []
 
     def collect(r: TaskResult) -> None:
         done.append(r)
         if on_done is not None:
             on_done(r)
-        bar.update()
-        if r.error and progress:  # a live notice; the final report repeats it
-            bar.write(f"failed: {r.task.name}: {r.error}", file=sys.stderr)
+        shown.finished(r)
 
     try:
         results = engine.run(tasks) if engine is not None else local_results(tasks, jobs)
@@ -218,5 +219,5 @@ def dispatch(tasks: Sequence[Task], jobs: int, progress: bool, desc: str,
         done += [TaskResult(t, error=f"worker lost: {type(exc).__name__}: {exc}", trace=trace)
                  for t in tasks if t.name not in finished]
     finally:
-        bar.close()
+        shown.close()
     return done
