@@ -161,6 +161,15 @@ def test_run_references_on_one_env(tmp_path):
     summary = json.loads((tmp_path / "cc" / "summary.json").read_text())
     assert list(summary["envs"]) == ["CartCentering-v0"]
     assert sorted(summary["envs"]["CartCentering-v0"]["agents"]) == ["lqr", "random"]
+    # it ends with the claims table, which analysis.md holds too; off a terminal, stderr
+    # has one progress line per finished cell
+    n = len(summary["claims"])
+    assert n > 0 and f"Claims ({n} held, 0 failed, 0 untested):" in out.stdout
+    assert "| lqr never fails on CartCentering-v0 |" in out.stdout
+    assert "#### Claims (" in (tmp_path / "cc" / "analysis.md").read_text()
+    lines = [x for x in out.stderr.splitlines() if x.startswith("[references] ")]
+    assert len(lines) == len(list((tmp_path / "cc" / "cells").glob("*.json")))
+    assert lines[-1].endswith(", done")
 
 
 # -- the bench dispatcher -------------------------------------------------------------

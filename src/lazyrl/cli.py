@@ -14,6 +14,7 @@ import sys
 import textwrap
 import warnings
 from collections.abc import Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn, TextIO
 
 if TYPE_CHECKING:
@@ -175,8 +176,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
         progress=False if args.quiet else None,
         backend=engine,
     )
+    _print_claims(path)
     print(f"results in {path}")
     return 0
+
+
+def _print_claims(run_dir: Path) -> None:
+    """The run's claims table (also in its analysis.md), when its experiment has one."""
+    from lazyrl.experiments.analysis import claim_counts, claims_table
+    from lazyrl.experiments.runfiles import load_run
+
+    claims = load_run(run_dir).summary.get("claims") or []
+    if claims:
+        print(f"Claims ({claim_counts(claims)}):\n\n{claims_table(claims)}")
 
 
 def _cmd_resume(args: argparse.Namespace) -> int:
@@ -190,6 +202,7 @@ def _cmd_resume(args: argparse.Namespace) -> int:
     engine = _engine(args)
     path = resume_run(args.run_dir, jobs=args.jobs, progress=False if args.quiet else None,
                       partial=args.partial, fresh=args.fresh, out=args.out, backend=engine)
+    _print_claims(path)
     print(f"results in {path}")
     return 0
 
@@ -253,6 +266,11 @@ def _main(argv: Sequence[str] | None, run_failed: type[Exception]) -> int:
             "bench": lambda: _cmd_bench(args),
         }
         return commands[args.command]()
+    except BrokenPipeError:  # the output's reader stopped reading (``| head``): not an error
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except SystemExit as exc:  # --help and --version exit through argparse
         return exc.code if isinstance(exc.code, int) else 0
     except (_BadInput, ValueError, TypeError, BackendUnavailableError) as exc:

@@ -118,6 +118,9 @@ def test_cli_exits_1_when_a_cell_fails(tmp_path, capsys):
     path = tmp_path / "exp.json"
     path.write_text(json.dumps(exp.to_dict()))
     assert main(["run", str(path), "--jobs", "1", "--out", str(tmp_path / "run")]) == 1
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "Drift-v0__bad__0" in err and "planned failure" in err
+    err = capsys.readouterr().err.splitlines()
+    # off a terminal, the progress line of the failed cell, then the one error line
+    assert err[0].startswith("[failing] 1/1 Drift-v0 bad seed 0: failed (RuntimeError")
+    mine = [line for line in err if line.startswith("lazyrl:")]
+    assert len(mine) == 1 and "Drift-v0__bad__0" in mine[0] and "planned failure" in mine[0]
     assert (tmp_path / "run" / "errors.txt").exists()

@@ -113,3 +113,14 @@ def test_markdown_table():
     assert lines[0] == "| a | b | c |"
     assert lines[2] == "| 1.235 | – | – |"
     assert lines[3] == "| yes | – | x\\|y |"
+
+
+def test_claims_count_untested_apart_from_failed():
+    from lazyrl.experiments.analysis import claim_counts, claims_table
+
+    claims = [{"claim": "a", "holds": True}, {"claim": "b", "holds": False},
+              {"claim": "c", "holds": None}, {"claim": "d", "holds": None}]
+    assert claim_counts(claims) == "1 held, 1 failed, 2 untested"
+    table = claims_table(claims)
+    assert "| a | held |" in table and "| b | failed |" in table and "| c | untested |" in table
+    assert claim_counts([]) == "0 held, 0 failed, 0 untested"

@@ -126,7 +126,9 @@ def test_analyses_are_found_by_experiment_name_in_the_registry(tmp_path):
 
     register_experiment("pend", _pendulum(), analysis=hook)
     run = run_experiment(_pendulum(), out=tmp_path / "a", jobs=1, progress=False)
-    assert (run / "analysis.md").read_text() == "from the registry\n"
+    text = (run / "analysis.md").read_text()
+    assert text.startswith("from the registry\n")  # the hook's markdown, then its claims
+    assert "#### Claims (1 held, 0 failed, 0 untested)" in text and "| hooked | held |" in text
     meta = json.loads((run / "config.json").read_text())
     assert "analysis" not in meta["config"]  # the file names no code
     # the same experiment under a name with no registered analysis gets none

@@ -68,6 +68,21 @@ def ci_text(stats: Mapping[str, Any]) -> str:
     return f"{fmt(stats['mean'])} [{fmt(lo)}, {fmt(hi)}]"
 
 
+def claim_counts(claims: Sequence[Mapping[str, Any]]) -> str:
+    """"H held, F failed, U untested": a claim whose ``holds`` is None (too few seeds, a
+    figure not recorded) is untested, not failed."""
+    held = sum(1 for c in claims if c.get("holds") is True)
+    failed = sum(1 for c in claims if c.get("holds") is False)
+    return f"{held} held, {failed} failed, {len(claims) - held - failed} untested"
+
+
+def claims_table(claims: Sequence[Mapping[str, Any]]) -> str:
+    """The claims as a markdown table, ``holds`` spelled out (held, failed, untested)."""
+    word = {True: "held", False: "failed", None: "untested"}
+    rows = [{**c, "holds": word.get(c.get("holds"), str(c.get("holds")))} for c in claims]
+    return markdown_table(rows)
+
+
 def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | None = None) -> str:
     """Render rows as a GitHub markdown table (columns: the union, in first-seen order)."""
     if not rows:

@@ -21,7 +21,7 @@ import numpy as np
 
 from lazyrl._files import atomic_write_text
 from lazyrl.experiments import preflight
-from lazyrl.experiments.analysis import fmt, markdown_table
+from lazyrl.experiments.analysis import claim_counts, claims_table, fmt, markdown_table
 from lazyrl.experiments.backends import Backend
 from lazyrl.experiments.catalog import paper_experiments
 from lazyrl.experiments.runfiles import RUN_FILES, load_run
@@ -138,8 +138,7 @@ def _experiment_section(out: Path, name: str) -> str:
         lines += ["#### Returns per env and agent", "", markdown_table(_generic_table(summary))]
     claims = summary.get("claims")
     if claims:
-        held = sum(1 for c in claims if c.get("holds") is True)
-        lines += [f"#### Claims ({held} of {len(claims)} hold)", "", markdown_table(claims)]
+        lines += [f"#### Claims ({claim_counts(claims)})", "", claims_table(claims)]
     errors = summary.get("errors")
     if errors:
         lines += [

@@ -27,7 +27,15 @@ from pathlib import Path
 from typing import Any
 
 from lazyrl._files import atomic_write_text
-from lazyrl.experiments.analysis import Analysis, ci_text, fmt, markdown_table, run_analysis
+from lazyrl.experiments.analysis import (
+    Analysis,
+    ci_text,
+    claim_counts,
+    claims_table,
+    fmt,
+    markdown_table,
+    run_analysis,
+)
 from lazyrl.experiments.catalog import get_analysis
 from lazyrl.experiments.cells import config_record
 from lazyrl.experiments.config import ExperimentConfig
@@ -246,7 +254,11 @@ def write_analysis(run_dir: Path, summary: dict[str, Any], analysis: Analysis) -
     caller writes ``summary.json``); return the analysis file."""
     summary["claims"] = analysis.claims
     summary["analysis_markdown"] = analysis.markdown
-    return atomic_write_text(run_dir / ANALYSIS_FILE, analysis.markdown)
+    text = analysis.markdown.rstrip() + "\n"
+    if analysis.claims:
+        text += (f"\n#### Claims ({claim_counts(analysis.claims)})\n\n"
+                 + claims_table(analysis.claims))
+    return atomic_write_text(run_dir / ANALYSIS_FILE, text)
 
 
 __all__ = [
