@@ -1,4 +1,5 @@
-"""Results files and statistics: the t-interval, the band, CSV round-trip, run checks."""
+"""Results files and statistics: the t-interval, the bootstrap band, CSV round-trip, run
+checks."""
 
 from __future__ import annotations
 
@@ -23,17 +24,38 @@ def test_mean_ci_matches_scipy():
     assert res.mean_ci([])["mean"] is None
 
 
-def test_band_equals_mean_ci_per_column():
+def test_band_is_the_bootstrap_ci_per_column():
+    from lazyrl.experiments.stats import bootstrap_ci
+
     rng = np.random.default_rng(0)
     m = rng.normal(size=(5, 4))
     m[1, 2] = np.nan
     mean, lo, hi = res.band(m)
     for j in range(4):
-        s = res.mean_ci(m[:, j])
-        assert mean[j] == pytest.approx(s["mean"])
+        s = bootstrap_ci(m[:, j])
+        assert mean[j] == pytest.approx(np.nanmean(m[:, j]))
         assert [lo[j], hi[j]] == pytest.approx(s["ci95"])
     one = res.band(m[:1])
     assert np.array_equal(one[0], one[1]) and np.array_equal(one[0], one[2])
+
+
+def test_bootstrap_intervals_stay_in_the_values_range_where_t_intervals_do_not():
+    from lazyrl.experiments.stats import bootstrap_ci
+
+    rates = [0.0, 0.0, 1.0]  # failures per trial of three seeds: within [0, 1]
+    t = res.mean_ci(rates)["ci95"]
+    assert t[0] < 0.0 and t[1] > 1.0  # the t-interval leaves the feasible range
+    b = bootstrap_ci(rates)
+    assert b["mean"] == pytest.approx(1 / 3) and 0.0 <= b["ci95"][0] <= b["ci95"][1] <= 1.0
+    returns = np.array([[-3.0, -0.1], [-1.0, -0.2], [-0.5, -8.0]])  # never above 0
+    mean, lo, hi = res.band(returns)
+    assert np.all(hi <= 0.0) and np.all(lo >= returns.min(axis=0))
+    assert np.all((lo <= mean) & (mean <= hi))
+    # a function of the values: the same interval every time
+    assert bootstrap_ci(rates) == bootstrap_ci(list(rates))
+    # enough seeds: close to the t-interval
+    x = np.random.default_rng(1).normal(size=40)
+    assert bootstrap_ci(x)["ci95"] == pytest.approx(res.mean_ci(x)["ci95"], abs=0.1)
 
 
 def test_trials_csv_round_trip(tmp_path):

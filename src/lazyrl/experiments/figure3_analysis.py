@@ -21,7 +21,7 @@ import numpy as np
 
 from lazyrl.experiments.analysis import Analysis, ci_text, fmt, markdown_table
 from lazyrl.experiments.runfiles import RunFiles, load_run
-from lazyrl.experiments.stats import matrix, mean_ci
+from lazyrl.experiments.stats import bootstrap_ci, matrix, mean_ci
 
 SCORE_TARGET = 0.9
 """The normalized greedy score whose first trial is "trials to score"."""
@@ -242,7 +242,8 @@ def crash_claim(rows: list[dict[str, Any]], env: str, better: str = "ps",
     if not a or not b:
         return None
     ma, mb = float(np.mean(a)), float(np.mean(b))
-    measured = f"{fmt(ma)} vs {fmt(mb)}; per seed {ci_text(mean_ci(a))} vs {ci_text(mean_ci(b))}"
+    measured = (f"{fmt(ma)} vs {fmt(mb)}; mean over seeds [95 % bootstrap CI] "
+                f"{ci_text(bootstrap_ci(a))} vs {ci_text(bootstrap_ci(b))}")
     measured += f" ({len(a)} vs {len(b)} seeds"
     holds: bool | None = None
     if min(len(a), len(b)) >= CRASH_MIN_SEEDS:
@@ -371,12 +372,14 @@ def analyze_domains(run_dir: Path) -> Analysis:
                 "seeds": len(s.get("seeds") or ()),
                 "failures during learning": s["failures"],
                 # equal trials per seed, so the mean over seeds is the pooled rate
-                "failures per trial [95 % CI over seeds]": (
-                    ci_text(mean_ci(rates)) if rates else "–"
+                "failures per trial: mean over seeds [95 % bootstrap CI]": (
+                    ci_text(bootstrap_ci(rates)) if rates else "–"
                 ),
-                "final greedy return": fmt((s.get("eval_return_final") or {}).get("mean")),
+                "final greedy return (mean over seeds)": fmt(
+                    (s.get("eval_return_final") or {}).get("mean")),
                 "reference return": fmt(ref),
-                "final score": fmt((s.get("eval_score_final") or {}).get("mean")),
+                "final score (mean over seeds)": fmt(
+                    (s.get("eval_score_final") or {}).get("mean")),
                 "failed eval episodes, last eval (all seeds)": _last_eval_failures(
                     run.rows, env, agent),
                 "ms per real step": _ms_per_step(run, agent, env),

@@ -23,7 +23,7 @@ from matplotlib.ticker import MaxNLocator
 
 from lazyrl._files import atomic_write
 from lazyrl.experiments.runfiles import RunFiles, load_run
-from lazyrl.experiments.stats import band, matrix
+from lazyrl.experiments.stats import BAND_LABEL, band, matrix
 
 EVAL_PLOT = "eval_score.png"
 
@@ -47,11 +47,12 @@ def _env_agents(config: dict[str, Any], env_label: str) -> list[str]:
 
 
 def _curve(ax: Axes, values: np.ndarray, label: str, points: bool = False) -> None:
-    """Mean over seeds with its 95% band (``points``: sparse points with error bars)."""
+    """Mean over seeds with its band, the 95 % bootstrap CI of the mean (``points``:
+    sparse points with error bars)."""
     mean, low, high = band(values)
     trials = np.arange(1, values.shape[1] + 1)
     ok = np.isfinite(mean)
-    name = f"{label} (n={values.shape[0]})"
+    name = f"{label} (mean of {values.shape[0]} seeds)"
     if points:
         err = np.vstack([mean[ok] - low[ok], high[ok] - mean[ok]])
         ax.errorbar(trials[ok], mean[ok], yerr=err, marker="o", capsize=3, label=name)
@@ -88,7 +89,7 @@ def _plot_env(run: RunFiles, env: dict[str, Any]) -> Path:
     env_id = env.get("id", "")
     ax.set_title(
         f"{run.config.get('name', '')}: {label}" + (f" ({env_id})" if env_id != label else "")
-    )
+        + f"\n{BAND_LABEL}", fontsize="medium")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.grid(alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
@@ -132,7 +133,8 @@ def _plot_eval(run: RunFiles, envs: Sequence[dict[str, Any]]) -> Path | None:
             ax.set_ylabel("normalized eval score")
         else:
             ax.set_ylabel("mean eval return")
-        ax.set_title(env["label"])
+        ax.set_title(f"{env['label']}\nerror bars: 95 % bootstrap CI of the mean over seeds",
+                     fontsize="medium")
         ax.set_xlabel("trial")
         ax.grid(alpha=0.3)
         ax.legend(fontsize="small")

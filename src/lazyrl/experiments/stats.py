@@ -1,9 +1,12 @@
-"""Statistics over seeds: the mean and 95 % t-interval, and the ``summary.json`` blocks.
+"""Statistics over seeds: means with 95 % intervals, and the ``summary.json`` blocks.
 
-Every figure of a run is a mean over seeds with the 95 % t-interval of the mean
-(docs/design.md §7.3, docs/domains.md §7.3): :func:`mean_ci` of one value per seed,
-:func:`band` of a seeds × trials array (:func:`matrix`), and the ``summary.json`` of a run
-(:func:`run_summary`) built of one :func:`agent_summary` per (env, agent).
+Every figure of a run is a mean over seeds with a 95 % interval of the mean
+(docs/design.md §7.3, docs/domains.md §7.3): :func:`mean_ci`, the t-interval of one value
+per seed (for differences and other unbounded figures); :func:`bootstrap_ci`, the
+percentile bootstrap interval, which stays within the values' range (for failure rates,
+and the plots' bands of returns and scores through :func:`band` of a seeds × trials array,
+:func:`matrix`); and the ``summary.json`` of a run (:func:`run_summary`) built of one
+:func:`agent_summary` per (env, agent).
 """
 
 from __future__ import annotations
@@ -42,8 +45,42 @@ def mean_ci(values: ArrayLike, level: float = 0.95) -> dict[str, Any]:
     return {"mean": mean, "std": std, "ci95": [mean - half, mean + half], "n": n}
 
 
+BOOTSTRAP_RESAMPLES = 2000
+"""Resamples of the seeds behind :func:`bootstrap_ci` (a fixed stream: the same data give
+the same interval)."""
+BAND_LABEL = "band: 95 % bootstrap CI of the mean over seeds"
+"""What the plots' bands are, as their captions say."""
+
+
+def bootstrap_ci(values: ArrayLike, level: float = 0.95) -> dict[str, Any]:
+    """Mean over seeds with the percentile bootstrap interval of the mean.
+
+    The seeds are resampled with replacement :data:`BOOTSTRAP_RESAMPLES` times (a fixed
+    random stream, so the interval is a function of the values). Each resample's mean is a
+    mean of observed values, so the interval never leaves the range the values can take: a
+    failure rate's stays in [0, 1], a return that is never positive keeps a band below 0 —
+    which a t-interval over 2–3 seeds does not (``0.33 [−3.9, 4.6]`` for a rate). With two
+    seeds it is the two values' range: few seeds say little, and the interval shows it.
+
+    Returns
+    -------
+    dict
+        As :func:`mean_ci`: ``{"mean", "std", "ci95": [low, high], "n"}``.
+    """
+    x = np.asarray(values, dtype=np.float64).ravel()
+    x = x[np.isfinite(x)]
+    out = mean_ci(x, level)
+    if x.size < 2:
+        return out
+    rng = np.random.default_rng(0)
+    means = x[rng.integers(0, x.size, size=(BOOTSTRAP_RESAMPLES, x.size))].mean(axis=1)
+    lo, hi = np.quantile(means, [0.5 - level / 2, 0.5 + level / 2])
+    out["ci95"] = [float(lo), float(hi)]
+    return out
+
+
 def band(matrix: ArrayLike, level: float = 0.95) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Per-column mean and t-interval over rows (seeds), ignoring NaNs.
+    """Per-column mean and :func:`bootstrap_ci` interval over rows (seeds), ignoring NaNs.
 
     Parameters
     ----------
@@ -53,13 +90,14 @@ def band(matrix: ArrayLike, level: float = 0.95) -> tuple[FloatArray, FloatArray
     -------
     mean, low, high : ndarray, shape (n_trials,)
         ``low == high == mean`` where fewer than two seeds have a value; NaN where none.
+        ``low`` and ``high`` lie within the column's values.
     """
     m = np.asarray(matrix, dtype=np.float64)
     if m.ndim != 2:
         raise ValueError(f"matrix must be 2-D (n_seeds, n_trials), got shape {m.shape}")
     out = np.full((3, m.shape[1]), np.nan)
     for j in range(m.shape[1]):
-        s = mean_ci(m[:, j], level)
+        s = bootstrap_ci(m[:, j], level)
         if s["mean"] is not None:
             lo, hi = s["ci95"] if s["ci95"] is not None else (s["mean"], s["mean"])
             out[:, j] = (s["mean"], lo, hi)
