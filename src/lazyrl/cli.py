@@ -86,7 +86,8 @@ def _parser() -> _Parser:
     sub.add_parser("list", help="list envs, agents and experiments")
 
     run = sub.add_parser("run", help="run an experiment into a run folder")
-    run.add_argument("experiment", help="a registered experiment name or a JSON config file")
+    run.add_argument("experiment",
+                     help="a registered experiment name, or a JSON or TOML experiment file")
     run.add_argument("--seeds", type=_positive, help="number of seeds (0 .. N-1)")
     run.add_argument("--trials", type=_positive, help="trials per run")
     run.add_argument("--jobs", type=_positive, help="parallel worker processes")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
+import sys
 import warnings
 from pathlib import Path
 from typing import Any
@@ -30,7 +31,8 @@ EnvSpecs = dict[str, gym.envs.registration.EnvSpec]
 
 def load_experiment(name_or_config: str | os.PathLike[str] | ExperimentConfig) -> ExperimentConfig:
     """A config from a registered name, a ``.json`` file (an experiment or a run's
-    ``config.json``), or a config itself.
+    ``config.json``), a ``.toml`` file (an experiment with the same schema), or a config
+    itself.
 
     Raises
     ------
@@ -41,6 +43,8 @@ def load_experiment(name_or_config: str | os.PathLike[str] | ExperimentConfig) -
     if isinstance(name_or_config, ExperimentConfig):
         return name_or_config
     text = os.fspath(name_or_config)
+    if text.endswith(".toml"):
+        return _experiment_from_toml(Path(text))
     if text.endswith(".json"):
         path = Path(text)
         if not path.is_file():
@@ -50,6 +54,67 @@ def load_experiment(name_or_config: str | os.PathLike[str] | ExperimentConfig) -
             raise ValueError(f"experiment file {text!r} must hold a JSON object")
         return _experiment_from(data.get("config", data), path)
     return get_experiment(text)
+
+
+def _experiment_from_toml(path: Path) -> ExperimentConfig:
+    """An experiment from a TOML file with the JSON configs' schema (top-level keys
+    ``name``, ``trials``, ``seeds``, ...; ``[[envs]]`` and ``[[agents]]`` tables); an error
+    names the file, the key and its line."""
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover - Python 3.10
+        import tomli as tomllib
+    if not path.is_file():
+        raise ValueError(f"experiment file {str(path)!r} does not exist")
+    try:
+        source = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    try:
+        data = tomllib.loads(source)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        return ExperimentConfig.from_dict(data)
+    except (ValueError, TypeError) as exc:
+        line = _line_of(source, str(exc))
+        where = f", line {line}" if line is not None else ""
+        raise ValueError(f"{path}{where}: not a valid experiment: {exc}") from None
+
+
+def _line_of(source: str, message: str) -> int | None:
+    """The line of the TOML ``source`` that defines the key an error ``message`` is about:
+    a quoted unknown key (``['trails']``), else the message's first word (``trials of env
+    'CC'``), looked for after the line of a label the message quotes, if any."""
+    import re
+
+    lines = source.splitlines()
+    quoted = re.findall(r"'([^']+)'", message)
+    first = re.match(r"[A-Za-z_][A-Za-z0-9_]*", message)
+    keys = [q for q in quoted if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_-]*", q)]
+    if first:
+        keys.append(first.group(0))
+    start = 0
+    for q in quoted:  # a label the message names: the key is in its table
+        value = re.compile(rf"=\s*[\"'][^\"']*{re.escape(q)}[\"']")
+        hit = next((i for i, ln in enumerate(lines) if value.search(ln)), None)
+        if hit is not None:
+            start = _table_start(lines, hit)
+            break
+    for key in keys:
+        pattern = re.compile(rf"^\s*(?:{re.escape(key)}\s*=|\[\[?\s*{re.escape(key)}\s*\]\]?)")
+        for i in range(start, len(lines)):
+            if pattern.match(lines[i]):
+                return i + 1
+    return None
+
+
+def _table_start(lines: list[str], i: int) -> int:
+    """The index of the ``[table]`` or ``[[array]]`` header above line ``i`` (0 if none)."""
+    for j in range(i, -1, -1):
+        if lines[j].lstrip().startswith("["):
+            return j
+    return 0
 
 
 def _experiment_from(data: Any, path: Path) -> ExperimentConfig:
