@@ -1,4 +1,5 @@
-"""The ``lazyrl`` command: list, run, plot, reproduce, bench (docs/design.md §2.1).
+"""The ``lazyrl`` command: list, run, resume, plot, reproduce, train, evaluate, bench
+(docs/design.md §2.1).
 
 Bad input — an unknown env, agent or experiment, an unknown option, a count below 1, a
 folder without the run files — prints one line on stderr naming the problem, writes
@@ -77,6 +78,16 @@ def _engine(args: argparse.Namespace) -> Backend:
     return Backend(args.backend, args.scheduler or args.address)
 
 
+def _non_negative(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be at least 0, got {value}")
+    return value
+
+
 def _parser() -> _Parser:
     from lazyrl._version import __version__
 
@@ -127,6 +138,22 @@ def _parser() -> _Parser:
     rep.add_argument("--jobs", type=_positive, help="parallel worker processes")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
     _engine_options(rep)
+
+    train = sub.add_parser("train", help="train one agent on one env and save a checkpoint")
+    train.add_argument("env", help="an env id (lazyrl/CartPole-v0, or CartPole-v0)")
+    train.add_argument("--agent", required=True, help="a registered agent (lazyrl list)")
+    train.add_argument("--preset", help="one of the agent's presets (ps-10, dyna-100, ...)")
+    train.add_argument("--trials", type=_positive, default=10, help="trials (default 10)")
+    train.add_argument("--seed", type=_non_negative, default=0, help="the agent's seed")
+    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="a setting (repeatable; the value is read as JSON)")
+    train.add_argument("--save", required=True, metavar="PATH", help="the checkpoint to write")
+
+    ev = sub.add_parser("evaluate", help="greedy episodes of a saved agent (and a GIF)")
+    ev.add_argument("checkpoint")
+    ev.add_argument("--env", help="the env (default: the one it was trained on)")
+    ev.add_argument("--episodes", type=_positive, default=5, help="episodes (default 5)")
+    ev.add_argument("--gif", metavar="PATH", help="write the first episode as an animated GIF")
 
     bench = sub.add_parser("bench", help="run a benchmark and write its JSON")
     bench.add_argument("name")
@@ -230,6 +257,23 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from lazyrl.train_commands import train
+
+    for line in train(args.env, args.agent, args.save, preset=args.preset, trials=args.trials,
+                      seed=args.seed, settings=args.set):
+        print(line)
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from lazyrl.train_commands import evaluate_checkpoint
+
+    for line in evaluate_checkpoint(args.checkpoint, args.env, args.episodes, args.gif):
+        print(line)
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from lazyrl.bench import run_benchmark
 
@@ -265,6 +309,8 @@ def _main(argv: Sequence[str] | None, run_failed: type[Exception]) -> int:
             "plot": lambda: _cmd_plot(args),
             "reproduce": lambda: _cmd_reproduce(args),
             "bench": lambda: _cmd_bench(args),
+            "train": lambda: _cmd_train(args),
+            "evaluate": lambda: _cmd_evaluate(args),
         }
         return commands[args.command]()
     except BrokenPipeError:  # the output's reader stopped reading (``| head``): not an error
@@ -274,7 +320,8 @@ def _main(argv: Sequence[str] | None, run_failed: type[Exception]) -> int:
         return 0
     except SystemExit as exc:  # --help and --version exit through argparse
         return exc.code if isinstance(exc.code, int) else 0
-    except (_BadInput, ValueError, TypeError, BackendUnavailableError) as exc:
+    except (_BadInput, ValueError, TypeError, BackendUnavailableError,
+            FileNotFoundError) as exc:
         print(f"lazyrl: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except run_failed as exc:

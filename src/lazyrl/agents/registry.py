@@ -116,6 +116,8 @@ def make_agent(name: str, env: gym.Env | str, seed: int | None = None, **params:
     # what the agent was made as, for its checkpoints' metadata (docs/checkpoints.md)
     setattr(agent, "make_name_", name)  # noqa: B010 (Agent is a Protocol)
     setattr(agent, "make_params_", dict(params))  # noqa: B010
+    spec_of_env = getattr(env, "spec", None)
+    setattr(agent, "make_env_", getattr(spec_of_env, "id", None))  # noqa: B010
     return agent
 
 

@@ -73,6 +73,7 @@ def _document(agent: Any) -> tuple[dict[str, Any], list[np.ndarray]]:
         "class": class_name(type(agent)),
         "seed": agent.seed if isinstance(agent.seed, int) else None,
         "config": _readable_config(getattr(agent, "make_params_", None)),
+        "env": getattr(agent, "make_env_", None),  # the env id it was made for, if known
         "n_trials": len(getattr(agent, "history_", [])),
         "state": tree,
     }, arrays
