@@ -117,3 +117,28 @@ def test_a_section_that_does_not_exist_is_reported() -> None:
 def test_every_citation_resolves(path: Path) -> None:
     problems = list(_problems(path))
     assert not problems, "\n".join(problems)
+
+
+def test_every_import_the_readme_shows_works():
+    """Each ``from lazyrl... import ...`` and ``import lazyrl...`` in the README (code blocks
+    and inline) imports, and each class it names in backticks can be imported from the
+    package the README's sentence gives or from ``lazyrl.agents``."""
+    import importlib
+
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    froms = re.findall(r"from (lazyrl[\w.]*) import ([\w, ]+)", text)
+    assert froms, "the README shows no import"
+    for module, names in froms:
+        mod = importlib.import_module(module)
+        for name in (n.strip() for n in names.split(",")):
+            assert hasattr(mod, name), f"from {module} import {name}"
+    for module in re.findall(r"^import (lazyrl[\w.]*)", text, flags=re.M):
+        importlib.import_module(module)
+    import lazyrl.agents
+
+    import builtins
+
+    for cls in set(re.findall(r"`([A-Z][a-z]+(?:[A-Z][a-z]+)+)`", text)):
+        if hasattr(builtins, cls):  # ValueError and friends
+            continue
+        assert hasattr(lazyrl.agents, cls) or hasattr(lazyrl, cls), cls
