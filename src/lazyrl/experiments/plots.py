@@ -64,7 +64,7 @@ def _curve(ax: Axes, values: np.ndarray, label: str, points: bool = False) -> No
 
 def _plot_env(run: RunFiles, env: dict[str, Any]) -> Path:
     label = env["label"]
-    fig = Figure(figsize=(7.0, 4.2), layout="constrained")
+    fig = Figure(figsize=(9.0, 4.2), layout="constrained")
     ax = fig.add_subplot()
     for agent in _env_agents(run.config, label):
         _, values = matrix(run.rows, label, agent, "return")
@@ -92,8 +92,8 @@ def _plot_env(run: RunFiles, env: dict[str, Any]) -> Path:
         + f"\n{BAND_LABEL}", fontsize="medium")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.grid(alpha=0.3)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize="small")
+    if ax.get_legend_handles_labels()[0]:  # beside the axes, never over the curves
+        fig.legend(loc="outside right upper", fontsize="small")
     return _save(fig, run.path / returns_plot_name(label))
 
 
@@ -137,7 +137,14 @@ def _plot_eval(run: RunFiles, envs: Sequence[dict[str, Any]]) -> Path | None:
                      fontsize="medium")
         ax.set_xlabel("trial")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize="small")
+    # one legend for all panels, below them, never over the data
+    seen: dict[str, Any] = {}
+    for ax in axes[: len(with_eval)]:
+        for handle, name in zip(*ax.get_legend_handles_labels(), strict=True):
+            seen.setdefault(name, handle)
+    if seen:
+        fig.legend(list(seen.values()), list(seen), loc="outside lower center",
+                   ncols=min(4, len(seen)), fontsize="small")
     return _save(fig, run.path / EVAL_PLOT)
 
 
