@@ -134,9 +134,9 @@ def test_every_import_the_readme_shows_works():
             assert hasattr(mod, name), f"from {module} import {name}"
     for module in re.findall(r"^import (lazyrl[\w.]*)", text, flags=re.M):
         importlib.import_module(module)
-    import lazyrl.agents
-
     import builtins
+
+    import lazyrl.agents
 
     for cls in set(re.findall(r"`([A-Z][a-z]+(?:[A-Z][a-z]+)+)`", text)):
         if hasattr(builtins, cls):  # ValueError and friends

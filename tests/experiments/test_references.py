@@ -96,5 +96,12 @@ def test_reproduce_quick_writes_the_report(tmp_path):
     assert len(links) >= 6
     assert all((tmp_path / "rep" / link).is_file() for link in links)
     assert "#### Claims (" in text and "#### Failures" not in text
+    # a quick report says what its claims can say and where the full run is kept
+    assert "**Quick mode.**" in text and "docs/results/references/" in text
+    # report.html: the same report in one file, every plot inlined
+    page = (tmp_path / "rep" / "report.html").read_text(encoding="utf-8")
+    assert page.startswith("<!DOCTYPE html>") and "<h2>references</h2>" in page
+    assert page.count('src="data:image/png;base64,') == len(links)
+    assert "<table>" in page and "<td>held</td>" in page and "image not found" not in page
     with pytest.raises(ValueError, match="already holds"):
         reproduce(out=tmp_path / "rep", quick=True, experiments=["references"])

@@ -24,10 +24,13 @@ from lazyrl.experiments import preflight
 from lazyrl.experiments.analysis import claim_counts, claims_table, fmt, markdown_table
 from lazyrl.experiments.backends import Backend
 from lazyrl.experiments.catalog import paper_experiments
+from lazyrl.experiments.report_html import report_html
 from lazyrl.experiments.runfiles import RUN_FILES, load_run
 from lazyrl.experiments.runner import RunFailedError, as_backend, prepare, run_experiment
 
 REPORT_FILE = "report.md"
+HTML_FILE = "report.html"
+"""The report as one self-contained HTML file (the plots inlined)."""
 
 
 def reproduce(
@@ -116,6 +119,30 @@ def _machine_line() -> str:
     )
 
 
+KEPT_RESULTS = {
+    "references": "docs/results/references/",
+    "fig1-forgetting": "docs/results/fig1-forgetting/",
+    "fig3-prioritized-sweeping": "docs/results/fig3-prioritized-sweeping/",
+    "domains": "docs/results/domains-10seeds/",
+}
+"""Where the repository keeps each experiment's full (10-seed) run."""
+
+
+def _quick_note(name: str, claims: Sequence[dict[str, Any]]) -> str:
+    """What a quick run's claims can and cannot say, and where the full figures are."""
+    untested = sum(1 for c in claims if c.get("holds") is None)
+    text = ("**Quick mode.** Fewer seeds and trials than the full run: a claim about "
+            "learning speed or a difference between agents is expected to hold only in the "
+            "full run, where the statistics have the seeds they need")
+    if untested:
+        text += (f"; {untested} of the {len(claims)} claims here have too few seeds to be "
+                 "tested at all and are marked untested, not failed")
+    where = KEPT_RESULTS.get(name)
+    if where:
+        text += f". The full run's figures are kept in the repository's `{where}`"
+    return text + "."
+
+
 def _experiment_section(out: Path, name: str) -> str:
     run = load_run(out / name)
     meta, summary = run.run, run.summary
@@ -129,6 +156,8 @@ def _experiment_section(out: Path, name: str) -> str:
         + f"; wall time {summary.get('wall_s', float('nan')):.1f} s."
     )
     lines.append("")
+    if meta.get("quick"):
+        lines += [_quick_note(name, summary.get("claims") or []), ""]
     for plot in summary.get("plots", []):
         lines += [f"![{name}: {plot}]({name}/{plot})", ""]
     markdown = summary.get("analysis_markdown")
@@ -191,4 +220,6 @@ def write_report(
         "",
     ]
     sections = [_experiment_section(out, n) for n in names]
-    return atomic_write_text(out / REPORT_FILE, "\n".join(header) + "\n" + "\n".join(sections))
+    text = "\n".join(header) + "\n" + "\n".join(sections)
+    atomic_write_text(out / HTML_FILE, report_html(text, out))
+    return atomic_write_text(out / REPORT_FILE, text)
