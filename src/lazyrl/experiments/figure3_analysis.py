@@ -111,11 +111,13 @@ def analyze_cart_centering(run_dir: Path, env: str, ms_per_step: float) -> Analy
     early = {a: _block_mean(run, env, a, *EARLY) for a in block["agents"]}
     table = [{
         "agent": agent,
-        "mean reward, trials 1-20": ci_text(early[agent]),
-        f"mean reward, trials 1-{trials}": ci_text(_block_mean(run, env, agent, 1, trials)),
+        "mean reward, trials 1-20 (mean over seeds [95 % t-CI])": ci_text(early[agent]),
+        f"mean reward, trials 1-{trials} (mean over seeds [95 % t-CI])": ci_text(
+            _block_mean(run, env, agent, 1, trials)),
         f"trials to score {SCORE_TARGET} (median over seeds)": _median_text(ttt[agent]),
-        "final eval score": fmt((s.get("eval_score_final") or {}).get("mean")),
-        "failures (all trials)": s.get("failures"),
+        "final eval score (mean over seeds)": fmt(
+            (s.get("eval_score_final") or {}).get("mean")),
+        "failures (all trials, all seeds)": s.get("failures"),
         "ms per real step": _ms_per_step(run, agent, env),
     } for agent, s in block["agents"].items()]
     claims = _comparisons(ttt, early, ms_per_step) + _large_budget_claims(run, env, trials, ttt)
