@@ -146,3 +146,20 @@ def test_claims_count_untested_apart_from_failed():
     table = claims_table(claims)
     assert "| a | held |" in table and "| b | failed |" in table and "| c | untested |" in table
     assert claim_counts([]) == "0 held, 0 failed, 0 untested"
+
+
+def test_a_run_with_failures_gets_a_failures_plot(tmp_path):
+    """failures.png: failures so far per env where a learner failed (a kept 10-seed run's
+    files, copied)."""
+    import shutil
+    from pathlib import Path
+
+    from lazyrl.experiments.plots import FAILURES_PLOT, plot_run
+
+    kept = Path(__file__).resolve().parents[2] / "docs" / "results" / "domains-10seeds"
+    run = tmp_path / "run"
+    run.mkdir()
+    for name in ("config.json", "trials.csv", "summary.json"):
+        shutil.copy(kept / name, run / name)
+    paths = plot_run(run)
+    assert run / FAILURES_PLOT in paths and (run / FAILURES_PLOT).stat().st_size > 10_000

@@ -26,6 +26,7 @@ from lazyrl.experiments.runfiles import RunFiles, load_run
 from lazyrl.experiments.stats import BAND_LABEL, band, matrix
 
 EVAL_PLOT = "eval_score.png"
+FAILURES_PLOT = "failures.png"
 
 
 def returns_plot_name(env_label: str) -> str:
@@ -154,7 +155,8 @@ def plot_run(run_dir: str | os.PathLike[str]) -> list[Path]:
     One ``returns_<env>.png`` per env (reward per trial: mean and 95% band over seeds per
     agent, reference agents as dashed lines), plus ``eval_score.png`` (the normalized
     greedy-evaluation score, or the mean eval return when no reference was set) when
-    evaluation ran.
+    evaluation ran, and ``failures.png`` (failures so far against the trial) when a
+    learner failed.
 
     Raises
     ------
@@ -167,4 +169,40 @@ def plot_run(run_dir: str | os.PathLike[str]) -> list[Path]:
     eval_path = _plot_eval(run, envs)
     if eval_path is not None:
         paths.append(eval_path)
+    failures_path = _plot_failures(run, envs)
+    if failures_path is not None:
+        paths.append(failures_path)
     return paths
+
+
+def _plot_failures(run: RunFiles, envs: Sequence[dict[str, Any]]) -> Path | None:
+    """``failures.png``: per env where a learner failed, the failures so far against the
+    trial (mean over seeds of each seed's running count, with its bootstrap band) — the
+    paper's measure for the car that must not crash to learn (paper §1)."""
+    with_failures = [e for e in envs if any(r["env"] == e["label"] and r["failure"]
+                                            for r in run.rows)]
+    if not with_failures:
+        return None
+    ncols = min(3, len(with_failures))
+    nrows = -(-len(with_failures) // ncols)
+    fig = Figure(figsize=(5.0 * ncols, 3.6 * nrows + 0.6), layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    for ax in axes[len(with_failures):]:
+        ax.set_visible(False)
+    seen: dict[str, Any] = {}
+    for ax, env in zip(axes, with_failures, strict=False):
+        for agent in _env_agents(run.config, env["label"]):
+            _, values = matrix(run.rows, env["label"], agent, "failure")
+            if values.size:
+                _curve(ax, np.cumsum(np.nan_to_num(values), axis=1), agent)
+        ax.set_title(f"{env['label']}\n{BAND_LABEL}", fontsize="medium")
+        ax.set_xlabel("trial")
+        ax.set_ylabel("failures so far")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.grid(alpha=0.3)
+        for handle, name in zip(*ax.get_legend_handles_labels(), strict=True):
+            seen.setdefault(name, handle)
+    if seen:
+        fig.legend(list(seen.values()), list(seen), loc="outside lower center",
+                   ncols=min(4, len(seen)), fontsize="small")
+    return _save(fig, run.path / FAILURES_PLOT)
