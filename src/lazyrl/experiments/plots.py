@@ -63,38 +63,79 @@ def _curve(ax: Axes, values: np.ndarray, label: str, points: bool = False) -> No
         ax.fill_between(trials[ok], low[ok], high[ok], alpha=0.2, color=line.get_color())
 
 
-def _plot_env(run: RunFiles, env: dict[str, Any]) -> Path:
-    label = env["label"]
-    fig = Figure(figsize=(9.0, 4.2), layout="constrained")
-    ax = fig.add_subplot()
-    for agent in _env_agents(run.config, label):
-        _, values = matrix(run.rows, label, agent, "return")
-        if values.size:
-            _curve(ax, values, agent)
+SMALL_MULTIPLES_FROM = 6
+"""With this many agents or more on one env, its returns plot is a grid of one panel per
+agent (the others drawn thin and gray for context): eight curves with their bands on one
+axes clump into an unreadable knot."""
+
+
+_PANEL_COLORS = tuple(f"C{i}" for i in range(10) if i != 7)
+"""The default colour cycle without its gray, which the context lines use."""
+
+
+def _reference_lines(ax: Axes, run: RunFiles, label: str) -> None:
     lines = run.summary.get("envs", {}).get(label, {}).get("reference_lines", {})
     for ref_label, line in lines.items():
         per_trial = np.array(
             [np.nan if v is None else v for v in line.get("return_per_trial", [])], dtype=float
         )
         if per_trial.size:
-            ax.plot(
-                np.arange(1, per_trial.size + 1),
-                per_trial,
-                linestyle="--",
-                color="black",
-                alpha=0.7,
-                label=f"{ref_label} (reference)",
-            )
+            ax.plot(np.arange(1, per_trial.size + 1), per_trial, linestyle="--",
+                    color="black", alpha=0.7, label=f"{ref_label} (reference)")
+
+
+def _plot_env(run: RunFiles, env: dict[str, Any]) -> Path:
+    label = env["label"]
+    curves = [(agent, values) for agent in _env_agents(run.config, label)
+              if (values := matrix(run.rows, label, agent, "return")[1]).size]
+    env_id = env.get("id", "")
+    title = (f"{run.config.get('name', '')}: {label}"
+             + (f" ({env_id})" if env_id != label else "") + f"\n{BAND_LABEL}")
+    if len(curves) >= SMALL_MULTIPLES_FROM:
+        return _plot_env_panels(run, label, curves, title)
+    fig = Figure(figsize=(9.0, 4.2), layout="constrained")
+    ax = fig.add_subplot()
+    for agent, values in curves:
+        _curve(ax, values, agent)
+    _reference_lines(ax, run, label)
     ax.set_xlabel("trial")
     ax.set_ylabel("reward per trial")
-    env_id = env.get("id", "")
-    ax.set_title(
-        f"{run.config.get('name', '')}: {label}" + (f" ({env_id})" if env_id != label else "")
-        + f"\n{BAND_LABEL}", fontsize="medium")
+    ax.set_title(title, fontsize="medium")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.grid(alpha=0.3)
     if ax.get_legend_handles_labels()[0]:  # beside the axes, never over the curves
         fig.legend(loc="outside right upper", fontsize="small")
+    return _save(fig, run.path / returns_plot_name(label))
+
+
+def _plot_env_panels(run: RunFiles, label: str, curves: list[tuple[str, np.ndarray]],
+                     title: str) -> Path:
+    """One panel per agent, on shared axes, the other agents' means thin and gray."""
+    ncols = 4 if len(curves) > 6 else 3
+    nrows = -(-len(curves) // ncols)
+    fig = Figure(figsize=(3.6 * ncols, 2.8 * nrows + 0.8), layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False, sharex=True, sharey=True).ravel()
+    for ax in axes[len(curves):]:
+        ax.set_visible(False)
+    means = {agent: band(values)[0] for agent, values in curves}
+    for k, (ax, (agent, values)) in enumerate(zip(axes, curves, strict=False)):
+        for other, mean in means.items():
+            if other != agent:
+                ax.plot(np.arange(1, mean.size + 1), mean, color="0.75", linewidth=0.8)
+        mean, low, high = band(values)
+        trials = np.arange(1, values.shape[1] + 1)
+        color = _PANEL_COLORS[k % len(_PANEL_COLORS)]
+        ax.plot(trials, mean, color=color)
+        if values.shape[0] > 1:
+            ax.fill_between(trials, low, high, alpha=0.25, color=color)
+        _reference_lines(ax, run, label)
+        ax.set_title(f"{agent} (mean of {values.shape[0]} seeds)", fontsize="medium")
+        ax.grid(alpha=0.3)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    fig.suptitle(title + "; gray: the other agents' means; dashed: reference",
+                 fontsize="medium")
+    fig.supxlabel("trial")
+    fig.supylabel("reward per trial")
     return _save(fig, run.path / returns_plot_name(label))
 
 
@@ -113,7 +154,8 @@ def _plot_eval(run: RunFiles, envs: Sequence[dict[str, Any]]) -> Path | None:
         return None
     ncols = min(3, len(with_eval))
     nrows = -(-len(with_eval) // ncols)
-    fig = Figure(figsize=(5.0 * ncols, 3.8 * nrows), layout="constrained")
+    width = max(5.0 * ncols, 9.0)  # room for the legend's columns below one panel too
+    fig = Figure(figsize=(width, 3.8 * nrows + 0.6), layout="constrained")
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     for ax in axes[len(with_eval) :]:
         ax.set_visible(False)
@@ -145,7 +187,7 @@ def _plot_eval(run: RunFiles, envs: Sequence[dict[str, Any]]) -> Path | None:
             seen.setdefault(name, handle)
     if seen:
         fig.legend(list(seen.values()), list(seen), loc="outside lower center",
-                   ncols=min(4, len(seen)), fontsize="small")
+                   ncols=min(len(seen), max(1, int(width / 3.0))), fontsize="small")
     return _save(fig, run.path / EVAL_PLOT)
 
 
