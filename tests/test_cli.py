@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -266,3 +267,19 @@ def test_reproduce_refuses_a_file_or_a_run_folder_as_out(tmp_path, capsys):
         "config.json"]
     assert main(["run", "references", "--out", str(afile / "x")]) == 2
     assert "its parent" in capsys.readouterr().err
+
+
+def test_a_wide_table_is_split_into_blocks_of_at_most_100_columns():
+    rows = [{"agent": f"agent {i}", **{f"a_long_column_name_{j}": 1234.5678 * (i + j)
+                                       for j in range(12)}} for i in range(3)]
+    text = format_table(rows)
+    lines = text.splitlines()
+    assert max(len(x) for x in lines) <= 100
+    blocks = text.split("\n\n")
+    assert len(blocks) > 1 and all(b.startswith("agent") for b in blocks)
+    # every column is in exactly one block, every row in every block
+    for j in range(12):
+        assert sum(bool(re.search(rf"\ba_long_column_name_{j}\b", b)) for b in blocks) == 1
+    assert all(sum(x.startswith("agent 2") for x in b.splitlines()) == 1 for b in blocks)
+    narrow = format_table(rows[:1], width=10_000)
+    assert "\n\n" not in narrow

@@ -14,10 +14,11 @@ import importlib.util
 import json
 import os
 import sys
+import textwrap
 from pathlib import Path
 from typing import Any, TextIO
 
-from lazyrl.bench._common import Timing, format_table, machine_info, timeit
+from lazyrl.bench._common import TABLE_WIDTH, Timing, format_table, machine_info, timeit
 
 BENCHMARKS: dict[str, str] = {
     "forest": "lazyrl.bench.forest",
@@ -123,7 +124,8 @@ def run_benchmark(
         print(f"{result['name']} ({'quick' if quick else 'full'})", file=stream)
         print(format_table(result["rows"]), file=stream)
         for note in result["notes"]:
-            print(f"note: {note}", file=stream)
+            print(textwrap.fill(f"note: {note}", width=TABLE_WIDTH,
+                                subsequent_indent="      "), file=stream)
     return path
 
 

@@ -86,9 +86,18 @@ def _text(value: Any) -> str:
     return str(value)
 
 
-def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
+TABLE_WIDTH = 100
+"""The widest line a printed table may have; wider tables are split into column blocks."""
+
+
+def format_table(rows: Sequence[Mapping[str, Any]], width: int = TABLE_WIDTH) -> str:
     """Rows as an aligned text table: columns are the union of keys in first-seen order,
-    numbers right-aligned (floats to 4 significant digits), text left-aligned."""
+    numbers right-aligned (floats to 4 significant digits), text left-aligned.
+
+    A table wider than ``width`` is printed as blocks of columns, one under the other, each
+    starting with the first column (the row's name), so no line is wider than ``width``
+    unless a single column is.
+    """
     if not rows:
         return "(no rows)"
     columns = list(dict.fromkeys(k for r in rows for k in r))
@@ -98,13 +107,24 @@ def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
     ]
     widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(columns)]
 
-    def line(values: Sequence[str]) -> str:
-        parts = [
-            v.rjust(w) if num else v.ljust(w)
-            for v, w, num in zip(values, widths, numeric, strict=True)
-        ]
-        return "  ".join(parts).rstrip()
+    def block(idx: Sequence[int]) -> list[str]:
+        def line(values: Sequence[str]) -> str:
+            parts = [values[i].rjust(widths[i]) if numeric[i] else values[i].ljust(widths[i])
+                     for i in idx]
+            return "  ".join(parts).rstrip()
 
-    out = [line(columns), line(["-" * w for w in widths])]
-    out.extend(line(row) for row in cells)
-    return "\n".join(out)
+        out = [line(columns), line(["-" * w for w in widths])]
+        out.extend(line(row) for row in cells)
+        return out
+
+    if sum(widths) + 2 * (len(widths) - 1) <= width or len(columns) < 3:
+        return "\n".join(block(range(len(columns))))
+    groups: list[list[int]] = [[]]
+    used = widths[0]
+    for i in range(1, len(columns)):
+        if groups[-1] and used + 2 + widths[i] > width:
+            groups.append([])
+            used = widths[0]
+        groups[-1].append(i)
+        used += 2 + widths[i]
+    return "\n\n".join("\n".join(block([0, *g])) for g in groups)
