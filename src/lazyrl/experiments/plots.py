@@ -47,9 +47,16 @@ def _env_agents(config: dict[str, Any], env_label: str) -> list[str]:
     ]
 
 
-def _curve(ax: Axes, values: np.ndarray, label: str, points: bool = False) -> None:
+_STYLES = ("-", "--", "-.", ":")
+_MARKERS = ("o", "s", "^", "D", "v", "x")
+"""Line styles taken in turn, so that curves lying on each other (two reference
+controllers with the same returns) stay distinguishable."""
+
+
+def _curve(ax: Axes, values: np.ndarray, label: str, points: bool = False, k: int = 0) -> None:
     """Mean over seeds with its band, the 95 % bootstrap CI of the mean (``points``:
-    sparse points with error bars)."""
+    sparse points with error bars); the ``k``-th curve of its axes takes the ``k``-th line
+    style, and a short run (20 trials or fewer) marks each trial."""
     mean, low, high = band(values)
     trials = np.arange(1, values.shape[1] + 1)
     ok = np.isfinite(mean)
@@ -58,7 +65,9 @@ def _curve(ax: Axes, values: np.ndarray, label: str, points: bool = False) -> No
         err = np.vstack([mean[ok] - low[ok], high[ok] - mean[ok]])
         ax.errorbar(trials[ok], mean[ok], yerr=err, marker="o", capsize=3, label=name)
         return
-    (line,) = ax.plot(trials[ok], mean[ok], label=name)
+    marker = _MARKERS[k % len(_MARKERS)] if values.shape[1] <= 20 else None
+    (line,) = ax.plot(trials[ok], mean[ok], label=name, linestyle=_STYLES[k % len(_STYLES)],
+                      marker=marker, markersize=4)
     if values.shape[0] > 1:
         ax.fill_between(trials[ok], low[ok], high[ok], alpha=0.2, color=line.get_color())
 
@@ -95,8 +104,8 @@ def _plot_env(run: RunFiles, env: dict[str, Any]) -> Path:
         return _plot_env_panels(run, label, curves, title)
     fig = Figure(figsize=(9.0, 4.2), layout="constrained")
     ax = fig.add_subplot()
-    for agent, values in curves:
-        _curve(ax, values, agent)
+    for k, (agent, values) in enumerate(curves):
+        _curve(ax, values, agent, k=k)
     _reference_lines(ax, run, label)
     ax.set_xlabel("trial")
     ax.set_ylabel("reward per trial")
