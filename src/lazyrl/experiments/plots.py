@@ -53,7 +53,14 @@ _MARKERS = ("o", "s", "^", "D", "v", "x")
 controllers with the same returns) stay distinguishable."""
 
 
-def _curve(ax: Axes, values: np.ndarray, label: str, points: bool = False, k: int = 0) -> None:
+def _colours(run: RunFiles, envs: Sequence[dict[str, Any]]) -> dict[str, str]:
+    """One colour per agent label across a figure's panels, so one legend serves them all."""
+    labels = dict.fromkeys(a for e in envs for a in _env_agents(run.config, e["label"]))
+    return {a: f"C{i % 10}" for i, a in enumerate(labels)}
+
+
+def _curve(ax: Axes, values: np.ndarray, label: str, points: bool = False, k: int = 0,
+           color: str | None = None) -> None:
     """Mean over seeds with its band, the 95 % bootstrap CI of the mean (``points``:
     sparse points with error bars); the ``k``-th curve of its axes takes the ``k``-th line
     style, and a short run (20 trials or fewer) marks each trial."""
@@ -63,11 +70,12 @@ def _curve(ax: Axes, values: np.ndarray, label: str, points: bool = False, k: in
     name = f"{label} (mean of {values.shape[0]} seeds)"
     if points:
         err = np.vstack([mean[ok] - low[ok], high[ok] - mean[ok]])
-        ax.errorbar(trials[ok], mean[ok], yerr=err, marker="o", capsize=3, label=name)
+        ax.errorbar(trials[ok], mean[ok], yerr=err, marker="o", capsize=3, label=name,
+                    color=color)
         return
     marker = _MARKERS[k % len(_MARKERS)] if values.shape[1] <= 20 else None
     (line,) = ax.plot(trials[ok], mean[ok], label=name, linestyle=_STYLES[k % len(_STYLES)],
-                      marker=marker, markersize=4)
+                      marker=marker, markersize=4, color=color)
     if values.shape[0] > 1:
         ax.fill_between(trials[ok], low[ok], high[ok], alpha=0.2, color=line.get_color())
 
@@ -168,12 +176,13 @@ def _plot_eval(run: RunFiles, envs: Sequence[dict[str, Any]]) -> Path | None:
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     for ax in axes[len(with_eval) :]:
         ax.set_visible(False)
+    colours = _colours(run, [e for e, _ in with_eval])
     for ax, (env, column) in zip(axes, with_eval, strict=False):
         at: set[int] = set()
         for agent in _env_agents(run.config, env["label"]):
             _, values = matrix(run.rows, env["label"], agent, column)
             if values.size and np.isfinite(values).any():
-                _curve(ax, values, agent, points=True)
+                _curve(ax, values, agent, points=True, color=colours[agent])
                 at |= {int(t) + 1 for t in np.flatnonzero(np.isfinite(values).any(axis=0))}
         if len(at) <= 12:
             ax.set_xticks(sorted(at))
@@ -241,11 +250,13 @@ def _plot_failures(run: RunFiles, envs: Sequence[dict[str, Any]]) -> Path | None
     for ax in axes[len(with_failures):]:
         ax.set_visible(False)
     seen: dict[str, Any] = {}
+    colours = _colours(run, with_failures)
     for ax, env in zip(axes, with_failures, strict=False):
-        for agent in _env_agents(run.config, env["label"]):
+        for k, agent in enumerate(_env_agents(run.config, env["label"])):
             _, values = matrix(run.rows, env["label"], agent, "failure")
             if values.size:
-                _curve(ax, np.cumsum(np.nan_to_num(values), axis=1), agent)
+                _curve(ax, np.cumsum(np.nan_to_num(values), axis=1), agent, k=k,
+                       color=colours[agent])
         ax.set_title(f"{env['label']}\n{BAND_LABEL}", fontsize="medium")
         ax.set_xlabel("trial")
         ax.set_ylabel("failures so far")
