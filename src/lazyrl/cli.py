@@ -44,14 +44,24 @@ class _Parser(argparse.ArgumentParser):
         raise _BadInput(message)
 
 
-def _positive(text: str) -> int:
+def _at_least(minimum: int, text: str) -> int:
+    """``text`` as an integer of at least ``minimum``, or argparse's error naming it."""
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+        what = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if value < minimum:
+        raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
     return value
+
+
+def _positive(text: str) -> int:
+    return _at_least(1, text)
+
+
+def _non_negative(text: str) -> int:
+    return _at_least(0, text)
 
 
 def _engine_options(p: argparse.ArgumentParser) -> None:
@@ -76,16 +86,6 @@ def _engine(args: argparse.Namespace) -> Backend:
     from lazyrl.experiments.backends import Backend
 
     return Backend(args.backend, args.scheduler or args.address)
-
-
-def _non_negative(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be at least 0, got {value}")
-    return value
 
 
 def _parser() -> _Parser:
