@@ -245,7 +245,8 @@ def _plot_failures(run: RunFiles, envs: Sequence[dict[str, Any]]) -> Path | None
         return None
     ncols = min(3, len(with_failures))
     nrows = -(-len(with_failures) // ncols)
-    fig = Figure(figsize=(5.0 * ncols, 3.6 * nrows + 0.6), layout="constrained")
+    width = max(5.0 * ncols, 9.0)  # room for the legend's columns below one panel too
+    fig = Figure(figsize=(width, 3.6 * nrows + 0.6), layout="constrained")
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     for ax in axes[len(with_failures):]:
         ax.set_visible(False)
@@ -266,5 +267,5 @@ def _plot_failures(run: RunFiles, envs: Sequence[dict[str, Any]]) -> Path | None
             seen.setdefault(name, handle)
     if seen:
         fig.legend(list(seen.values()), list(seen), loc="outside lower center",
-                   ncols=min(4, len(seen)), fontsize="small")
+                   ncols=min(len(seen), max(1, int(width / 3.0))), fontsize="small")
     return _save(fig, run.path / FAILURES_PLOT)
