@@ -20,7 +20,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from lazyrl.experiments.evaluation import EVAL_SEED_BASE, Episode
+from lazyrl.experiments.evaluation import EVAL_SEED_BASE, Episode, run_greedy_episode
 
 GIF_MAX_FRAMES = 600
 """The most frames a GIF holds (a longer episode is cut: the file says so on stdout)."""
@@ -99,12 +99,10 @@ def train(env_name: str, agent: str, save: str, preset: str | None = None,
     env = gym.make(env_id(env_name))
     name = agent_name(agent, preset)
     learner = make_agent(name, env, seed=seed, **parse_settings(settings))
-    lines = []
 
     def report(rec: dict[str, Any]) -> None:
-        lines.append(f"trial {rec['trial']}: return {rec['return']:.4g}, {rec['length']} steps"
-                     + (", failed" if rec.get("failure") else ""))
-        print(lines[-1], flush=True)
+        print(f"trial {rec['trial']}: return {rec['return']:.4g}, {rec['length']} steps"
+              + (", failed" if rec.get("failure") else ""), flush=True)
 
     learner.learn(env, trials=trials, callback=report)
     env.close()
@@ -135,13 +133,11 @@ def evaluate_checkpoint(path: str, env_name: str | None = None, episodes: int = 
     if gif is not None and Path(gif).exists():
         raise ValueError(f"--gif {gif!r} exists; give a new path (nothing is overwritten)")
     agent = load_agent(path)
-    env = gym.make(env_id(name))
+    registered = env_id(name)
+    env = gym.make(registered)
     _check_spaces(agent, env)
-    results: list[Episode] = []
-    from lazyrl.experiments.evaluation import run_greedy_episode
-
-    for i in range(episodes):
-        results.append(run_greedy_episode(agent, env, seed=EVAL_SEED_BASE + i))
+    results: list[Episode] = [run_greedy_episode(agent, env, seed=EVAL_SEED_BASE + i)
+                              for i in range(episodes)]
     lines = [f"episode {i + 1} (seed {EVAL_SEED_BASE + i}): return {e.ret:.4g}, "
              f"{e.length} steps" + (", failed" if e.terminated else "")
              for i, e in enumerate(results)]
@@ -150,7 +146,7 @@ def evaluate_checkpoint(path: str, env_name: str | None = None, episodes: int = 
                  f"{np.mean(rets):.4g} over {episodes} episodes (min {min(rets):.4g}, max "
                  f"{max(rets):.4g}); {sum(e.terminated for e in results)} failed")
     if gif is not None:
-        lines.append(write_gif(agent, env_id(name), gif, seed=EVAL_SEED_BASE))
+        lines.append(write_gif(agent, registered, gif, seed=EVAL_SEED_BASE))
     return lines
 
 

@@ -31,16 +31,16 @@ and exits with 2.
 
 from __future__ import annotations
 
+import abc
 import contextlib
 import logging
-import os
 import uuid
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from lazyrl.experiments.tasks import Task, TaskResult
-from lazyrl.experiments.workers import BLAS_ENV, execute, lost_result
+from lazyrl.experiments.workers import BLAS_ENV, execute, local_results, lost_result
 
 BACKENDS = ("loky", "dask", "ray")
 """The engines a run can use."""
@@ -88,7 +88,7 @@ class Backend:
         return {"backend": self.name, "address": self.address}
 
 
-class Engine:
+class Engine(abc.ABC):
     """A running engine: :meth:`run` yields each task's result as it finishes."""
 
     name: str = "loky"
@@ -97,8 +97,9 @@ class Engine:
     here first saves each worker doing it: :func:`~lazyrl.experiments.warmup.warm_kernels`)."""
     workers: int = 1
 
-    def run(self, tasks: Sequence[Task]) -> Iterator[TaskResult]:  # pragma: no cover
-        raise NotImplementedError
+    @abc.abstractmethod
+    def run(self, tasks: Sequence[Task]) -> Iterator[TaskResult]:
+        """Run ``tasks``, yielding each one's result as it finishes (in any order)."""
 
 
 class _Loky(Engine):
@@ -106,8 +107,6 @@ class _Loky(Engine):
         self.workers = jobs
 
     def run(self, tasks: Sequence[Task]) -> Iterator[TaskResult]:
-        from lazyrl.experiments.workers import local_results
-
         return local_results(tasks, self.workers)
 
 
@@ -253,13 +252,6 @@ def open_engine(backend: Backend, jobs: int) -> Iterator[Engine]:
             yield engine
 
 
-def host_name() -> str:
-    """This machine's name, as a cell records where it ran."""
-    import socket
-
-    return socket.gethostname() or os.uname().nodename
-
-
 __all__ = [
     "BACKENDS",
     "CONNECT_TIMEOUT_S",
@@ -267,6 +259,5 @@ __all__ = [
     "Backend",
     "BackendUnavailableError",
     "Engine",
-    "host_name",
     "open_engine",
 ]

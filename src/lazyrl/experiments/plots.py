@@ -165,17 +165,35 @@ def _eval_column(run: RunFiles, env_label: str) -> str | None:
     return None
 
 
+def _panels(n: int, height: float) -> tuple[Figure, list[Axes], float]:
+    """A figure of ``n`` panels, three to a row (the spare ones hidden), wide enough for a
+    shared legend below even one panel; returns the figure, the used axes and its width."""
+    ncols = min(3, n)
+    nrows = -(-n // ncols)
+    width = max(5.0 * ncols, 9.0)
+    fig = Figure(figsize=(width, height * nrows + 0.6), layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    return fig, list(axes[:n]), width
+
+
+def _shared_legend(fig: Figure, axes: Sequence[Axes], width: float) -> None:
+    """One legend for all panels, below them, never over the data (each label once)."""
+    seen: dict[str, Any] = {}
+    for ax in axes:
+        for handle, name in zip(*ax.get_legend_handles_labels(), strict=True):
+            seen.setdefault(name, handle)
+    if seen:
+        fig.legend(list(seen.values()), list(seen), loc="outside lower center",
+                   ncols=min(len(seen), max(1, int(width / 3.0))), fontsize="small")
+
+
 def _plot_eval(run: RunFiles, envs: Sequence[dict[str, Any]]) -> Path | None:
     with_eval = [(e, c) for e in envs if (c := _eval_column(run, e["label"])) is not None]
     if not with_eval:
         return None
-    ncols = min(3, len(with_eval))
-    nrows = -(-len(with_eval) // ncols)
-    width = max(5.0 * ncols, 9.0)  # room for the legend's columns below one panel too
-    fig = Figure(figsize=(width, 3.8 * nrows + 0.6), layout="constrained")
-    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
-    for ax in axes[len(with_eval) :]:
-        ax.set_visible(False)
+    fig, axes, width = _panels(len(with_eval), 3.8)
     colours = _colours(run, [e for e, _ in with_eval])
     for ax, (env, column) in zip(axes, with_eval, strict=False):
         at: set[int] = set()
@@ -198,14 +216,7 @@ def _plot_eval(run: RunFiles, envs: Sequence[dict[str, Any]]) -> Path | None:
                      fontsize="medium")
         ax.set_xlabel("trial")
         ax.grid(alpha=0.3)
-    # one legend for all panels, below them, never over the data
-    seen: dict[str, Any] = {}
-    for ax in axes[: len(with_eval)]:
-        for handle, name in zip(*ax.get_legend_handles_labels(), strict=True):
-            seen.setdefault(name, handle)
-    if seen:
-        fig.legend(list(seen.values()), list(seen), loc="outside lower center",
-                   ncols=min(len(seen), max(1, int(width / 3.0))), fontsize="small")
+    _shared_legend(fig, axes, width)
     return _save(fig, run.path / EVAL_PLOT)
 
 
@@ -243,14 +254,7 @@ def _plot_failures(run: RunFiles, envs: Sequence[dict[str, Any]]) -> Path | None
                                             for r in run.rows)]
     if not with_failures:
         return None
-    ncols = min(3, len(with_failures))
-    nrows = -(-len(with_failures) // ncols)
-    width = max(5.0 * ncols, 9.0)  # room for the legend's columns below one panel too
-    fig = Figure(figsize=(width, 3.6 * nrows + 0.6), layout="constrained")
-    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
-    for ax in axes[len(with_failures):]:
-        ax.set_visible(False)
-    seen: dict[str, Any] = {}
+    fig, axes, width = _panels(len(with_failures), 3.6)
     colours = _colours(run, with_failures)
     for ax, env in zip(axes, with_failures, strict=False):
         for k, agent in enumerate(_env_agents(run.config, env["label"])):
@@ -263,9 +267,5 @@ def _plot_failures(run: RunFiles, envs: Sequence[dict[str, Any]]) -> Path | None
         ax.set_ylabel("failures so far")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
-        for handle, name in zip(*ax.get_legend_handles_labels(), strict=True):
-            seen.setdefault(name, handle)
-    if seen:
-        fig.legend(list(seen.values()), list(seen), loc="outside lower center",
-                   ncols=min(len(seen), max(1, int(width / 3.0))), fontsize="small")
+    _shared_legend(fig, axes, width)
     return _save(fig, run.path / FAILURES_PLOT)

@@ -215,9 +215,7 @@ def dispatch(tasks: Sequence[Task], jobs: int, progress: bool | str, desc: str,
                 collect(r)
     except Exception as exc:  # a worker died (killed, out of memory): keep what finished
         finished = {r.task.name for r in done}
-        trace = traceback.format_exc()
-        done += [TaskResult(t, error=f"worker lost: {type(exc).__name__}: {exc}", trace=trace)
-                 for t in tasks if t.name not in finished]
+        done += [lost_result(t, exc) for t in tasks if t.name not in finished]
     finally:
         shown.close()
     return done
